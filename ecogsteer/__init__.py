@@ -1,0 +1,9 @@
+"""ecogsteer: fractional-order network models of ECoG and the inputs that steer them.
+
+The numerical core (:mod:`ecogsteer.fractional`, :mod:`ecogsteer.model`,
+:mod:`ecogsteer.steering`, :mod:`ecogsteer.reachability`,
+:mod:`ecogsteer.estimation`) knows nothing of files, plots or Rerun; the
+I/O, logging, reports and CLI live at the edges and depend on the core.
+"""
+
+__version__ = "0.1.0"

@@ -1,0 +1,206 @@
+"""The energy-constrained steering problem of Sec. III-E as a sparse QP (Clarabel).
+
+Decision variables, stacked as ``z = [ũ, x, u, c_1 … c_R, d]``:
+
+* ``ũ[k]`` (T×p): input of the design loop (the paper's decision variable);
+* ``x[k]`` (T+1 × n): state of the design loop, ``x[0] = x0``, ``x[T] = x_d``;
+* ``u[k]`` (T×p): the input actually applied to the original network,
+  ``u[k] = ũ[k] − K x[k] − B⁺ d[k]`` (Theorem 3), with
+  ``d[k] = Σ_{j=0}^{min(k,J)} D̃_{j+1} x[k−j]``;
+* ``c_r[k] = Σ_j diag(ψ(β_r, j+1)) x[k−j]`` for memory terms with a matrix
+  ``L_r`` (the achieved loop of errata 5); diagonal terms are written inline.
+
+Dynamics ``x[k+1] = A x[k] + B ũ[k] − Σ_r L_r c_r[k]`` are equality
+constraints, so every constraint row is sparse (the memory convolutions give
+``O(T² n)`` non-zeros) and no dense ``Tn × Tp`` map is formed.  Bounds
+(errata 7): ``|u[k]|_∞ <= u_max`` (the physically meaningful default),
+``|ũ[k]|_∞ <= ũ_max`` and ``|x[k]|_∞ <= x_max`` are linear, so the problem is
+a convex QP; the objective is ``Σ‖u‖²`` (default) or ``Σ‖ũ‖²`` (the paper's).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .model import MemoryLoop, as_memory
+from .fractional import gl_weights
+
+__all__ = ["QPResult", "solve_energy_qp"]
+
+
+@dataclass(frozen=True)
+class QPResult:
+    """Solution of the energy-constrained QP."""
+
+    status: str               # "solved", "infeasible" or the solver's status text
+    feasible: bool
+    u_tilde: np.ndarray | None  # (T, p)
+    u: np.ndarray | None        # (T, p), the applied input predicted on the design loop
+    x: np.ndarray | None        # (T+1, n), the design-loop trajectory
+    objective: float | None
+    iterations: int
+    solve_time: float
+    message: str
+
+
+class _Rows:
+    """Accumulate sparse constraint rows as COO triplets."""
+
+    def __init__(self, n_vars):
+        self.n_vars = n_vars
+        self.r, self.c, self.v, self.b = [], [], [], []
+        self.m = 0
+
+    def add(self, rows, cols, vals):
+        self.r.append(np.asarray(rows).ravel())
+        self.c.append(np.asarray(cols).ravel())
+        self.v.append(np.broadcast_to(np.asarray(vals, float), np.shape(rows)).ravel())
+
+    def new(self, count, rhs):
+        start = self.m
+        self.m += count
+        self.b.append(np.broadcast_to(np.asarray(rhs, float), (count,)).ravel())
+        return start
+
+    def matrix(self):
+        r = np.concatenate(self.r) if self.r else np.zeros(0, int)
+        c = np.concatenate(self.c) if self.c else np.zeros(0, int)
+        v = np.concatenate(self.v) if self.v else np.zeros(0)
+        A = sp.csc_matrix((v, (r, c)), shape=(self.m, self.n_vars))
+        return A, (np.concatenate(self.b) if self.b else np.zeros(0))
+
+
+def _conv_rows(rows: _Rows, row0, out_idx, x_idx, w, J, T, n):
+    """Rows ``out[k] − Σ_{j<=min(k,J)} w[j] ∘ x[k−j] = 0`` for k < T (w: (L, n))."""
+    k = np.arange(T)
+    rows.add(row0 + k[:, None] * n + np.arange(n), out_idx[k], 1.0)
+    L = w.shape[0]
+    for j in range(min(T, L if J is None else min(L, J + 1))):
+        kk = np.arange(j, T)
+        vals = -np.broadcast_to(w[j], (kk.size, n))
+        rows.add(row0 + kk[:, None] * n + np.arange(n), x_idx[kk - j], vals)
+
+
+def solve_energy_qp(loop: MemoryLoop, x0, xd, horizon: int, *, K, Bp, alpha, alpha_d,
+                    memory=None, u_max=None, u_tilde_max=None, x_max=None,
+                    objective: str = "u", verbose: bool = False) -> QPResult:
+    """Solve the energy-constrained terminal steering problem (Sec. III-E, errata 7).
+
+    Parameters
+    ----------
+    loop : MemoryLoop
+        The design loop (achieved loop, truncated at ``memory``).
+    x0, xd : array_like, shape (n,)
+    horizon : int
+    K : ndarray (p, n)
+        Feedback gain of the Theorem-3 law.
+    Bp : ndarray (p, n)
+        ``B⁺``.
+    alpha, alpha_d : array_like (n,)
+        Orders of the original and target networks (``D̃ = D^{α_d} − D^α``).
+    memory : None or int
+        Memory ``J`` of the controller and the design loop.
+    u_max, u_tilde_max, x_max : float, optional
+        Infinity-norm bounds.
+    objective : {"u", "u_tilde"}
+
+    Returns
+    -------
+    QPResult
+    """
+    import clarabel
+
+    J = as_memory(memory)
+    T, n, p = int(horizon), loop.n, loop.p
+    x0 = np.asarray(x0, float)
+    xd = np.asarray(xd, float)
+    # variable layout
+    off = 0
+    ut = np.arange(off, off + T * p).reshape(T, p); off += T * p
+    xs = np.arange(off, off + (T + 1) * n).reshape(T + 1, n); off += (T + 1) * n
+    us = np.arange(off, off + T * p).reshape(T, p); off += T * p
+    lifted = []
+    for t in loop.terms:
+        if t.L is not None:
+            lifted.append(np.arange(off, off + T * n).reshape(T, n)); off += T * n
+        else:
+            lifted.append(None)
+    ds = np.arange(off, off + T * n).reshape(T, n); off += T * n
+    nv = off
+
+    eq = _Rows(nv)
+    # x[0] = x0, x[T] = xd
+    r = eq.new(n, x0); eq.add(r + np.arange(n), xs[0], 1.0)
+    r = eq.new(n, xd); eq.add(r + np.arange(n), xs[T], 1.0)
+    # dynamics: x[k+1] − A x[k] − B ũ[k] + Σ_r L_r c_r[k] = 0
+    r = eq.new(T * n, 0.0)
+    kk = np.arange(T)
+    rowsT = r + kk[:, None] * n + np.arange(n)                      # (T, n)
+    eq.add(rowsT, xs[1:], 1.0)
+    Ar, Ac = np.nonzero(loop.A)
+    eq.add(r + kk[:, None] * n + Ar, xs[:T][:, Ac], -loop.A[Ar, Ac])
+    Br, Bc = np.nonzero(loop.B)
+    eq.add(r + kk[:, None] * n + Br, ut[:, Bc], -loop.B[Br, Bc])
+    for t, cvar in zip(loop.terms, lifted):
+        mem = J if t.memory is None else (t.memory if J is None else min(J, t.memory))
+        w = gl_weights(t.order, T + 1)[1:]
+        if cvar is None:
+            for j in range(T if mem is None else min(T, mem + 1)):
+                kj = np.arange(j, T)
+                eq.add(r + kj[:, None] * n + np.arange(n), xs[kj - j], np.broadcast_to(w[j], (kj.size, n)))
+        else:
+            Lr, Lc = np.nonzero(t.L)
+            eq.add(r + kk[:, None] * n + Lr, cvar[:, Lc], t.L[Lr, Lc])
+            r2 = eq.new(T * n, 0.0)
+            _conv_rows(eq, r2, cvar, xs, w, mem, T, n)
+    # compensation d[k] = Σ_j D̃_{j+1} x[k−j]
+    Dt = gl_weights(alpha_d, T + 1)[1:] - gl_weights(alpha, T + 1)[1:]
+    r = eq.new(T * n, 0.0)
+    _conv_rows(eq, r, ds, xs, Dt, J, T, n)
+    # applied input: u[k] − ũ[k] + K x[k] + B⁺ d[k] = 0
+    r = eq.new(T * p, 0.0)
+    rowsP = r + kk[:, None] * p
+    eq.add(rowsP + np.arange(p), us, 1.0)
+    eq.add(rowsP + np.arange(p), ut, -1.0)
+    Kr, Kc = np.nonzero(K)
+    eq.add(rowsP + Kr, xs[:T][:, Kc], np.asarray(K)[Kr, Kc])
+    Pr, Pc = np.nonzero(np.abs(Bp) > 1e-15)
+    eq.add(rowsP + Pr, ds[:, Pc], np.asarray(Bp)[Pr, Pc])
+    A_eq, b_eq = eq.matrix()
+
+    ineq = _Rows(nv)
+    for idx, bound in ((us, u_max), (ut, u_tilde_max), (xs, x_max)):
+        if bound is None:
+            continue
+        flat = idx.ravel()
+        r = ineq.new(flat.size, bound); ineq.add(r + np.arange(flat.size), flat, 1.0)
+        r = ineq.new(flat.size, bound); ineq.add(r + np.arange(flat.size), flat, -1.0)
+    A_in, b_in = ineq.matrix()
+
+    obj_idx = (us if objective == "u" else ut).ravel()
+    P = sp.csc_matrix((np.full(obj_idx.size, 2.0), (obj_idx, obj_idx)), shape=(nv, nv))
+    q = np.zeros(nv)
+    A_all = sp.vstack([A_eq, A_in]).tocsc()
+    b_all = np.concatenate([b_eq, b_in])
+    cones = [clarabel.ZeroConeT(A_eq.shape[0])]
+    if A_in.shape[0]:
+        cones.append(clarabel.NonnegativeConeT(A_in.shape[0]))
+    settings = clarabel.DefaultSettings()
+    settings.verbose = verbose
+    settings.max_iter = 200
+    sol = clarabel.DefaultSolver(P, q, A_all, b_all, cones, settings).solve()
+    status = str(sol.status)
+    infeasible = sol.status in (clarabel.SolverStatus.PrimalInfeasible,
+                                clarabel.SolverStatus.AlmostPrimalInfeasible)
+    solved = sol.status in (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved)
+    if not solved:
+        msg = ("the constraints admit no solution (Clarabel certified primal infeasibility)"
+               if infeasible else f"the QP solver stopped with status {status}")
+        return QPResult("infeasible" if infeasible else status, False, None, None, None, None,
+                        int(sol.iterations), float(sol.solve_time), msg)
+    z = np.asarray(sol.x)
+    return QPResult("solved", True, z[ut], z[us], z[xs], float(sol.obj_val), int(sol.iterations),
+                    float(sol.solve_time), f"QP solved by Clarabel in {sol.iterations} iterations")

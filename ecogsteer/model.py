@@ -1,0 +1,464 @@
+"""Discrete-time linear fractional-order networks (DTLFON) and their simulation.
+
+The network ``N(α, A, B)`` of the paper, Eq. (1)–(2), written out as in the
+errata's notation:
+
+    x[k+1] = A x[k] + B u[k] − Σ_{j=0}^{k} D^α_{j+1} x[k−j],   D^α_j = diag(ψ(α_i, j)).
+
+Every loop that ecogsteer simulates or steers — the original network, the
+target network, and the *achieved loop* of errata item 5 — is a
+:class:`MemoryLoop`: a linear recursion whose memory kernel is a short sum of
+``L_r · diag(ψ(β_r, j+1))`` terms.  The diagonal case is ``L_r = I``; the
+achieved loop with a rank-deficient ``B`` has two terms with the projections
+``I − P_B`` and ``P_B``, so its kernels ``M_j`` are full matrices.
+
+One engine, :func:`propagate`, runs all of them: simulation under an input,
+free responses ``G_k x0`` and the blocks ``G_k B`` of the reachability matrix
+(state of shape ``(n, m)``).  The fast path is an online (divide-and-conquer)
+FFT convolution of the memory term, ``O(T log² T)``; ``method="direct"`` is the
+plain ``O(T²)`` loop kept as the reference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import fft as sp_fft
+
+from .fractional import as_orders, gl_weights
+
+__all__ = [
+    "DTLFON",
+    "DivergenceError",
+    "MemoryTerm",
+    "MemoryLoop",
+    "propagate",
+    "simulate",
+    "StabilityReport",
+    "stability_reed",
+    "stability_long_memory",
+    "as_matrix",
+    "as_memory",
+]
+
+_LEAF = 32
+
+
+class DivergenceError(ValueError):
+    """A simulation overflowed float64 (an unstable loop over a long horizon)."""
+
+
+def as_matrix(value, name: str, shape: tuple | None = None) -> np.ndarray:
+    """Validate a finite 2-D float array (optionally of a given shape)."""
+    try:
+        M = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} is not a numeric matrix: {exc}") from None
+    if M.ndim != 2:
+        raise ValueError(f"{name} must be a 2-D matrix, got shape {M.shape}")
+    if shape is not None:
+        for got, want, what in zip(M.shape, shape, ("rows", "columns")):
+            if want is not None and got != want:
+                raise ValueError(f"{name} must have {want} {what}, got shape {M.shape}")
+    if not np.all(np.isfinite(M)):
+        raise ValueError(f"{name} contains non-finite values")
+    return M
+
+
+def as_memory(memory) -> int | None:
+    """Validate ``memory``: ``None``/``"full"`` for full memory, else an integer J >= 0."""
+    if memory is None or (isinstance(memory, str) and memory.strip().lower() == "full"):
+        return None
+    if isinstance(memory, bool) or not isinstance(memory, (int, np.integer)):
+        raise ValueError(f'memory must be "full" or a non-negative integer, got {memory!r}')
+    if memory < 0:
+        raise ValueError(f"memory must be >= 0, got {memory}")
+    return int(memory)
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=float)
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True)
+class DTLFON:
+    """A discrete-time linear fractional-order network ``N(α, A, B)``.
+
+    ``Δ^α x[k+1] = A x[k] + B u[k]`` (paper Eq. (1)), with per-channel orders
+    ``α_i >= 0``.
+
+    Parameters
+    ----------
+    alpha : array_like, shape (n,)
+        Fractional orders.
+    A : array_like, shape (n, n)
+        Coupling matrix.
+    B : array_like, shape (n, p), optional
+        Input matrix; the identity if omitted.
+    """
+
+    alpha: np.ndarray
+    A: np.ndarray
+    B: np.ndarray = None  # type: ignore[assignment]
+
+    def __post_init__(self):
+        alpha = as_orders(self.alpha, "alpha")
+        n = alpha.size
+        A = as_matrix(self.A, "A", (n, n))
+        B = np.eye(n) if self.B is None else as_matrix(self.B, "B", (n, None))
+        object.__setattr__(self, "alpha", _frozen(alpha))
+        object.__setattr__(self, "A", _frozen(A))
+        object.__setattr__(self, "B", _frozen(B))
+
+    @property
+    def n(self) -> int:
+        return self.alpha.size
+
+    @property
+    def p(self) -> int:
+        return self.B.shape[1]
+
+    def loop(self) -> "MemoryLoop":
+        """This network as a :class:`MemoryLoop` (diagonal memory ``D^α``)."""
+        return MemoryLoop(self.A, self.B, (MemoryTerm(None, self.alpha),))
+
+
+@dataclass(frozen=True)
+class MemoryTerm:
+    """One term ``L · diag(ψ(order_i, j+1))`` of a memory kernel (``L = None`` means I).
+
+    ``memory`` truncates this term to lags ``j = 0 … memory`` (``None``: full),
+    so that a loop can combine a full-memory plant with a controller that keeps
+    only ``J`` past samples.
+    """
+
+    L: np.ndarray | None
+    order: np.ndarray
+    memory: int | None = None
+
+    def __post_init__(self):
+        order = as_orders(self.order, "order")
+        object.__setattr__(self, "order", _frozen(order))
+        object.__setattr__(self, "memory", as_memory(self.memory))
+        if self.L is not None:
+            object.__setattr__(self, "L", _frozen(as_matrix(self.L, "L", (order.size, order.size))))
+
+
+@dataclass(frozen=True)
+class MemoryLoop:
+    """Linear recursion with fractional memory (the paper's Prop. 2 form).
+
+    ``x[k+1] = A x[k] + B v[k] − Σ_{j=0}^{min(k, J)} M_j x[k−j]`` with
+    ``M_j = Σ_r L_r diag(ψ(β_r, j+1))``.  In the paper's notation the
+    transition matrices are ``Ã_0 = A − M_0`` and ``Ã_j = −M_j`` (Theorem 4).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    terms: tuple = field(default_factory=tuple)
+
+    def __post_init__(self):
+        A = as_matrix(self.A, "A")
+        n = A.shape[0]
+        A = as_matrix(A, "A", (n, n))
+        B = as_matrix(self.B, "B", (n, None))
+        terms = tuple(self.terms)
+        for t in terms:
+            if not isinstance(t, MemoryTerm) or t.order.size != n:
+                raise ValueError(f"memory terms must be MemoryTerm objects of size {n}")
+        object.__setattr__(self, "A", _frozen(A))
+        object.__setattr__(self, "B", _frozen(B))
+        object.__setattr__(self, "terms", terms)
+
+    @property
+    def n(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def p(self) -> int:
+        return self.B.shape[1]
+
+    def kernels(self, n_terms: int) -> np.ndarray:
+        """Memory kernels ``M_j`` for ``j = 0 … n_terms-1``, shape (n_terms, n, n)."""
+        M = np.zeros((n_terms, self.n, self.n))
+        for t, w in zip(self.terms, _memory_weights(self, n_terms)):
+            if t.L is None:
+                idx = np.arange(self.n)
+                M[:, idx, idx] += w
+            else:
+                M += t.L[None, :, :] * w[:, None, :]
+        return M
+
+    def transition(self, n_terms: int) -> np.ndarray:
+        """The paper's ``Ã_j`` (Theorem 4): ``Ã_0 = A − M_0``, ``Ã_j = −M_j``; shape (n_terms, n, n)."""
+        At = -self.kernels(n_terms)
+        if n_terms:
+            At[0] += self.A
+        return At
+
+
+def _memory_weights(loop: MemoryLoop, n_lags: int) -> list[np.ndarray]:
+    # w_r[j] = ψ(β_r, j+1) for j = 0 … n_lags-1, zero beyond each term's own memory
+    out = []
+    for t in loop.terms:
+        w = gl_weights(t.order, n_lags + 1)[1:]
+        if t.memory is not None:
+            w[t.memory + 1 :] = 0.0
+        out.append(w)
+    return out
+
+
+def _apply_L(L, y, out):
+    if L is None:
+        out += y
+    else:
+        out += np.einsum("ij,tj...->ti...", L, y)
+
+
+def propagate(loop: MemoryLoop, x0, forcing=None, horizon: int | None = None,
+              memory=None, method: str = "auto") -> np.ndarray:
+    """Run ``x[k+1] = A x[k] + f[k] − Σ_{j=0}^{min(k,J)} M_j x[k−j]`` from ``x[0] = x0``.
+
+    Parameters
+    ----------
+    loop : MemoryLoop
+    x0 : array_like, shape (n,) or (n, m)
+        Initial state; a matrix propagates ``m`` columns at once (e.g. ``x0 = B``
+        gives the blocks ``G_k B`` of the reachability matrix).
+    forcing : array_like, shape (T, n) or (T, n, m), optional
+        Additive term ``f[k]`` (``B u[k]`` for a simulation); zero if omitted.
+    horizon : int, optional
+        ``T``; required when ``forcing`` is omitted.
+    memory : None, "full" or int
+        Keep lags ``j = 0 … J`` of the memory sum.
+    method : {"auto", "fft", "direct"}
+        ``"fft"``: online divide-and-conquer FFT convolution, ``O(T log² T)``.
+        ``"direct"``: the plain ``O(T²)`` loop (reference).  ``"auto"`` picks
+        direct for short memory.
+
+    Returns
+    -------
+    ndarray, shape (T+1, n) or (T+1, n, m)
+    """
+    J = as_memory(memory)
+    x0 = np.asarray(x0, dtype=float)
+    vector = x0.ndim == 1
+    X0 = x0[:, None] if vector else x0
+    n = loop.n
+    if X0.ndim != 2 or X0.shape[0] != n:
+        raise ValueError(f"x0 must have {n} rows, got shape {x0.shape}")
+    if not np.all(np.isfinite(X0)):
+        raise ValueError("x0 contains non-finite values")
+    m = X0.shape[1]
+    if forcing is None:
+        if horizon is None:
+            raise ValueError("give either forcing or horizon")
+        F = np.zeros((int(horizon), n, m))
+    else:
+        F = np.asarray(forcing, dtype=float)
+        if F.ndim == 2 and vector:
+            F = F[:, :, None]
+        if F.ndim != 3 or F.shape[1:] != (n, m):
+            raise ValueError(f"forcing must have shape (T, {n}) or (T, {n}, {m}), got {np.shape(forcing)}")
+        if horizon is not None and F.shape[0] != horizon:
+            raise ValueError(f"forcing has {F.shape[0]} steps, horizon is {horizon}")
+        if not np.all(np.isfinite(F)):
+            raise ValueError("forcing contains non-finite values")
+    T = F.shape[0]
+    X = np.empty((T + 1, n, m))
+    X[0] = X0
+    if T:
+        n_lags = T if J is None else min(T, J + 1)
+        if loop.terms:
+            n_lags = min(n_lags, max(T if t.memory is None else min(T, t.memory + 1) for t in loop.terms))
+        if method == "auto":
+            method = "direct" if n_lags <= 2 * _LEAF else "fft"
+        if method not in ("direct", "fft"):
+            raise ValueError(f"method must be 'auto', 'fft' or 'direct', got {method!r}")
+        with np.errstate(over="ignore", invalid="ignore"):
+            (_propagate_direct if method == "direct" else _propagate_fft)(loop, X, F, n_lags)
+        if not np.all(np.isfinite(X)):
+            k = int(np.argmax(~np.all(np.isfinite(X.reshape(T + 1, -1)), axis=1)))
+            raise DivergenceError(
+                f"the state left the float64 range at step {k} of {T}: the loop is unstable "
+                "over this horizon (shorten the horizon or stabilise the loop)")
+    return X[:, :, 0] if vector else X
+
+
+def _propagate_direct(loop, X, F, n_lags):
+    W = _memory_weights(loop, n_lags)
+    A = loop.A
+    T = F.shape[0]
+    for k in range(T):
+        lo = max(0, k - n_lags + 1)
+        past = X[lo : k + 1][::-1]  # x[k-j], j = 0 … k-lo
+        acc = A @ X[k] + F[k]
+        for t, w in zip(loop.terms, W):
+            c = np.einsum("jn,jnm->nm", w[: k - lo + 1], past)
+            acc -= c if t.L is None else t.L @ c
+        X[k + 1] = acc
+
+
+def _propagate_fft(loop, X, F, n_lags):
+    W = _memory_weights(loop, n_lags)
+    T = F.shape[0]
+    n = loop.n
+    # Ã_0 = A − M_0 takes the lag-0 term; mem[k] collects lags >= 1.
+    A0 = loop.A - loop.kernels(1)[0]
+    mem = np.zeros_like(F)
+
+    def leaf(lo, hi):
+        for k in range(lo, hi):
+            start = max(lo, k - n_lags + 1)
+            if start < k:
+                lags = k - np.arange(start, k)
+                for t, w in zip(loop.terms, W):
+                    c = np.einsum("jn,jnm->nm", w[lags], X[start:k])
+                    if t.L is None:
+                        mem[k] += c
+                    else:
+                        mem[k] += t.L @ c
+            X[k + 1] = A0 @ X[k] + F[k] - mem[k]
+
+    def solve(lo, hi):
+        if hi - lo <= _LEAF:
+            leaf(lo, hi)
+            return
+        mid = (lo + hi) // 2
+        solve(lo, mid)
+        # contributions of x[s], s in [s0, mid), to mem[k], k in [mid, hi)
+        s0 = max(lo, mid - n_lags + 1)
+        if s0 < mid:
+            L1, Lk = mid - s0, hi - s0
+            nfft = sp_fft.next_fast_len(L1 + Lk - 1, real=True)
+            Xh = sp_fft.rfft(X[s0:mid], n=nfft, axis=0)
+            for t, w in zip(loop.terms, W):
+                ker = np.zeros((Lk, n))
+                ker[1 : min(Lk, n_lags)] = w[1 : min(Lk, n_lags)]
+                y = sp_fft.irfft(Xh * sp_fft.rfft(ker, n=nfft, axis=0)[:, :, None], n=nfft, axis=0)
+                _apply_L(t.L, y[mid - s0 : hi - s0], mem[mid:hi])
+        solve(mid, hi)
+
+    solve(0, T)
+
+
+def simulate(model: DTLFON, x0, u, memory=None, method: str = "auto") -> np.ndarray:
+    """Simulate ``N(α, A, B)`` under an input sequence (paper Eq. (1)).
+
+    Parameters
+    ----------
+    model : DTLFON
+    x0 : array_like, shape (n,)
+        ``x[0]``; the history before it is zero.
+    u : array_like, shape (T, p)
+        Inputs ``u[0] … u[T-1]``.
+    memory : None, "full" or int
+        Full memory, or keep ``J`` past samples (lags ``0 … J``).
+    method : {"auto", "fft", "direct"}
+        See :func:`propagate`.
+
+    Returns
+    -------
+    ndarray, shape (T+1, n)
+        ``x[0] … x[T]``.
+    """
+    u = np.asarray(u, dtype=float)
+    if u.ndim != 2 or u.shape[1] != model.p:
+        raise ValueError(f"u must have shape (T, {model.p}), got {u.shape}")
+    return propagate(model.loop(), np.asarray(x0, float), u @ model.B.T, memory=memory, method=method)
+
+
+# --------------------------------------------------------------------------- stability
+
+
+@dataclass(frozen=True)
+class StabilityReport:
+    """Result of a stability test, labelled with what the test is."""
+
+    test: str
+    stable: bool
+    measure: float
+    description: str
+    details: dict = field(default_factory=dict)
+
+    def as_dict(self) -> dict:
+        return {"test": self.test, "stable": bool(self.stable), "measure": float(self.measure),
+                "description": self.description, **self.details}
+
+
+def stability_reed(alpha, A) -> StabilityReport:
+    """Reed-style one-step test: eigenvalues of ``A + diag(α)`` (errata 8).
+
+    Reed et al. check ``A − D`` with ``D = diag(Γ(1−α)/Γ(−α)) = diag(−α)``.  This
+    is the lag-1 approximation of the long-memory model, *not* its stability
+    test; see :func:`stability_long_memory`.
+    """
+    a = as_orders(alpha)
+    A = as_matrix(A, "A", (a.size, a.size))
+    eig = np.linalg.eigvals(A + np.diag(a))
+    rho = float(np.max(np.abs(eig))) if eig.size else 0.0
+    return StabilityReport(
+        test="reed_one_step",
+        stable=rho < 1.0,
+        measure=rho,
+        description="Reed-style one-step approximation: spectral radius of A + diag(alpha) "
+                    "(ignores the long memory; not a stability test of the DTLFON)",
+        details={"eigenvalues_abs": sorted(np.abs(eig).tolist(), reverse=True)},
+    )
+
+
+def stability_long_memory(alpha, A, n_points: int = 4096, margin: float = 1e-9) -> StabilityReport:
+    """Exact asymptotic-stability test of the long-memory DTLFON (errata 8).
+
+    The free network is asymptotically stable iff
+    ``f(z) = det(diag(z (1 − z⁻¹)^{α_i}) − A)`` has no zeros with ``|z| >= 1``.
+    With ``g(z) = f(z)/z^n = det(diag((1 − z⁻¹)^{α_i}) − A/z)``, ``g`` is analytic
+    and zero-free near ``z = ∞`` (``g(∞) = 1``) and continuous up to the unit
+    circle, so the number of zeros outside the unit disk is minus the winding
+    number of ``g`` along ``|z| = 1`` (argument principle).  The phase is
+    tracked on a grid refined near the branch point ``z = 1`` until every
+    step changes the phase by less than 0.5 rad.  For α = 0 this counts the
+    eigenvalues of ``A`` outside the unit disk.
+
+    Returns
+    -------
+    StabilityReport
+        ``measure`` is the number of unstable zeros; ``details`` carries the
+        minimum ``|g|`` on the circle (near 0 means a zero on the circle).
+    """
+    a = as_orders(alpha)
+    n = a.size
+    A = as_matrix(A, "A", (n, n))
+    if n == 0:
+        return StabilityReport("long_memory_argument_principle", True, 0.0, "empty network")
+    m = int(n_points)
+    for _ in range(8):
+        t = np.linspace(-1.0, 1.0, 2 * m + 1)
+        theta = np.pi * np.sign(t) * np.abs(t) ** 3  # dense near the branch point z = 1
+        z = np.exp(1j * theta)
+        zinv = 1.0 / z
+        d = (1.0 - zinv)[:, None] ** a[None, :]
+        M = d[:, :, None] * np.eye(n)[None] - A[None] * zinv[:, None, None]
+        sign, logabs = np.linalg.slogdet(M)
+        phase = np.unwrap(np.angle(sign))
+        steps = np.abs(np.diff(phase))
+        if steps.max() < 0.5:
+            break
+        m *= 4
+    winding = (phase[-1] - phase[0]) / (2 * np.pi)
+    n_unstable = int(round(-winding))
+    min_abs = float(np.exp(logabs.min()))
+    marginal = min_abs < margin
+    stable = n_unstable == 0 and not marginal
+    return StabilityReport(
+        test="long_memory_argument_principle",
+        stable=bool(stable),
+        measure=float(n_unstable),
+        description="Exact long-memory test: zeros of det(diag(z(1-z^-1)^alpha) - A) with |z| >= 1, "
+                    "counted by the argument principle on the unit circle",
+        details={"unstable_zeros": n_unstable, "winding_number": float(winding),
+                 "min_abs_on_circle": min_abs, "zero_on_circle": bool(marginal)},
+    )

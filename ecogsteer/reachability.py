@@ -1,0 +1,192 @@
+"""Fractional reachability: transition matrices, ``C_T``, the Gramian and Theorem 4.
+
+For a loop ``x[k+1] = Σ_{j=0}^{k} Ã_j x[k−j] + B ũ[k]`` (Proposition 2, with
+the matrix kernels of :class:`~ecogsteer.model.MemoryLoop`) the state is
+
+    x[T] = G_T x0 + Σ_{j=0}^{T−1} G_{T−1−j} B ũ[j],
+    G_0 = I,  G_k = Σ_{j=0}^{k−1} Ã_j G_{k−1−j}.
+
+Column order (errata 2): the block of ``C_T`` that multiplies ``ũ[j]`` is
+``G_{T−1−j} B``.  :func:`reachability_matrix` returns that *time order* by
+default, so ``x[T] − G_T x0 = C_T · vec(ũ)`` with ``vec(ũ) = ũ.reshape(-1)``
+(``ũ`` of shape ``(T, p)``); ``order="paper"`` gives the printed
+``[G_0 B … G_{T−1} B]``, which multiplies the inputs in reverse time order.
+
+The minimum-energy input uses the **right** pseudo-inverse (errata 1),
+``ũ = C_Tᵀ (C_T C_Tᵀ)⁻¹ (x_d − G_T x0)``, computed through the ``n × n``
+Gramian ``W_T = C_T C_Tᵀ = Σ_k H_k H_kᵀ`` (``H_k = G_k B``); no ``Tp × Tp``
+matrix is ever formed.  For α = 0 everything reduces to the classical
+controllability matrix ``[B, AB, …, A^{T−1}B]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import linalg
+
+from .model import MemoryLoop, propagate
+
+__all__ = [
+    "transition_matrices",
+    "impulse_blocks",
+    "reachability_matrix",
+    "gramian",
+    "GramianInfo",
+    "gramian_info",
+    "MinEnergyResult",
+    "min_energy_input",
+]
+
+
+def transition_matrices(loop: MemoryLoop, horizon: int, memory=None, method: str = "auto") -> np.ndarray:
+    """The fractional state-transition matrices ``G_0 … G_T`` (Theorem 4).
+
+    Returns
+    -------
+    ndarray, shape (T+1, n, n)
+    """
+    return propagate(loop, np.eye(loop.n), horizon=horizon, memory=memory, method=method)
+
+
+def impulse_blocks(loop: MemoryLoop, horizon: int, memory=None, method: str = "auto") -> np.ndarray:
+    """``H_k = G_k B`` for ``k = 0 … T−1``, shape (T, n, p)."""
+    return propagate(loop, loop.B, horizon=horizon - 1, memory=memory, method=method)
+
+
+def reachability_matrix(loop: MemoryLoop, horizon: int, memory=None, order: str = "time",
+                        H: np.ndarray | None = None) -> np.ndarray:
+    """The fractional reachability matrix ``C_T`` (Theorem 4, errata 2).
+
+    Parameters
+    ----------
+    order : {"time", "paper"}
+        ``"time"``: block ``j`` is ``G_{T−1−j} B`` and multiplies ``ũ[j]``.
+        ``"paper"``: block ``j`` is ``G_j B`` as printed (reverse time order).
+
+    Returns
+    -------
+    ndarray, shape (n, T p)
+    """
+    if H is None:
+        H = impulse_blocks(loop, horizon, memory)
+    if order == "time":
+        H = H[::-1]
+    elif order != "paper":
+        raise ValueError(f"order must be 'time' or 'paper', got {order!r}")
+    return np.concatenate(list(H), axis=1) if len(H) else np.zeros((loop.n, 0))
+
+
+def gramian(H: np.ndarray) -> np.ndarray:
+    """Reachability Gramian ``W_T = Σ_k H_k H_kᵀ = C_T C_Tᵀ`` from blocks ``H`` (T, n, p)."""
+    T, n, p = H.shape
+    Hm = np.ascontiguousarray(H.transpose(1, 0, 2)).reshape(n, T * p)
+    return Hm @ Hm.T
+
+
+@dataclass(frozen=True)
+class GramianInfo:
+    """Rank and conditioning of a Gramian, from its eigenvalues."""
+
+    rank: int
+    condition: float
+    eigenvalues: np.ndarray
+    tol: float
+
+
+def gramian_info(W: np.ndarray, rtol: float | None = None) -> GramianInfo:
+    """Numerical rank (eigenvalues above ``rtol·λ_max``) and 2-norm condition number of ``W``."""
+    ev = np.linalg.eigvalsh((W + W.T) / 2)[::-1]
+    n = W.shape[0]
+    lam_max = float(ev[0]) if n else 0.0
+    if rtol is None:
+        rtol = n * np.finfo(float).eps * 10
+    tol = rtol * lam_max
+    rank = int(np.sum(ev > tol)) if lam_max > 0 else 0
+    cond = float(lam_max / ev[-1]) if n and ev[-1] > 0 else float("inf")
+    ev = ev.copy()
+    ev.setflags(write=False)
+    return GramianInfo(rank=rank, condition=cond, eigenvalues=ev, tol=tol)
+
+
+@dataclass(frozen=True)
+class MinEnergyResult:
+    """Minimum-energy input of Theorem 4 (corrected) and its diagnostics."""
+
+    u_tilde: np.ndarray      # (T, p)
+    free_response: np.ndarray  # G_T x0, (n,)
+    gramian: np.ndarray      # W_T, (n, n)
+    rank: int
+    condition: float
+    reachable: bool
+    residual: float          # ‖x_d − G_T x0 − C_T ũ‖₂ on the design loop
+
+
+def _apply_C(H, v):
+    # C_T ũ with time order: Σ_j G_{T−1−j} B ũ[j] = Σ_k H_k ũ[T−1−k]
+    return np.einsum("knp,kp->n", H, v[::-1])
+
+
+def _apply_Ct(H, lam):
+    # C_Tᵀ λ, as a (T, p) sequence: ũ[j] = H_{T−1−j}ᵀ λ
+    return np.einsum("knp,n->kp", H, lam)[::-1]
+
+
+def min_energy_input(loop: MemoryLoop, x0, xd, horizon: int, memory=None,
+                     H: np.ndarray | None = None, refine: int = 3) -> MinEnergyResult:
+    """Least-energy ``ũ`` with ``x[T] = x_d`` on a loop (Theorem 4, errata 1–2).
+
+    ``ũ = C_Tᵀ W_T⁻¹ (x_d − G_T x0)`` with ``W_T = C_T C_Tᵀ``.  ``W_T`` is
+    factorised once (Cholesky, or an eigen-decomposition pseudo-inverse when it
+    is rank-deficient) and the solution is polished by iterative refinement
+    with ``C_T`` applied blockwise, so the terminal residual reaches rounding
+    level even for ill-conditioned Gramians.  When ``rank W_T < n`` the target
+    is not reachable and the result is the least-squares compromise of
+    minimum norm (``reachable`` is False).
+
+    Parameters
+    ----------
+    loop : MemoryLoop
+        The loop the input is designed on (e.g. the achieved loop).
+    x0, xd : array_like, shape (n,)
+    horizon : int
+        ``T``: inputs ``ũ[0] … ũ[T−1]``.
+    memory : None or int
+        Memory of the design loop.
+    H : ndarray, optional
+        Precomputed blocks ``G_k B`` (T, n, p).
+    """
+    n = loop.n
+    x0 = np.asarray(x0, float)
+    xd = np.asarray(xd, float)
+    if H is None:
+        H = impulse_blocks(loop, horizon, memory)
+    free = propagate(loop, x0, horizon=horizon, memory=memory)[-1]
+    b = xd - free
+    W = gramian(H)
+    info = gramian_info(W)
+    scale = np.sqrt(np.maximum(np.diag(W), np.finfo(float).tiny))
+    Ws = W / scale[:, None] / scale[None, :]  # Jacobi scaling before factorising
+    if info.rank == n:
+        try:
+            cho = linalg.cho_factor(Ws, lower=True, check_finite=False)
+            solve = lambda r: linalg.cho_solve(cho, r / scale, check_finite=False) / scale
+        except linalg.LinAlgError:
+            cho = None
+        if cho is None:
+            info = GramianInfo(info.rank - 1, info.condition, info.eigenvalues, info.tol)
+    if info.rank < n:
+        ev, V = np.linalg.eigh((Ws + Ws.T) / 2)
+        keep = ev > ev.max() * n * np.finfo(float).eps * 10
+        pinv = (V[:, keep] / ev[keep]) @ V[:, keep].T
+        solve = lambda r: pinv @ (r / scale) / scale
+    lam = solve(b)
+    for _ in range(refine):
+        r = b - _apply_C(H, _apply_Ct(H, lam))
+        lam = lam + solve(r)
+    u_tilde = _apply_Ct(H, lam)
+    residual = float(np.linalg.norm(b - _apply_C(H, u_tilde)))
+    W.setflags(write=False)
+    return MinEnergyResult(u_tilde=u_tilde, free_response=free, gramian=W, rank=info.rank,
+                           condition=info.condition, reachable=info.rank == n, residual=residual)

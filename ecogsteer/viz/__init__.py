@@ -1,0 +1,61 @@
+"""Visualisation at the edge of ecogsteer: Rerun streams and matplotlib figures.
+
+The modules of this sub-package take plain data — NumPy arrays and the dicts
+found in the contract files ``estimates.npz``, ``steering.npz`` and
+``summary.json`` — and know nothing of how they were computed.  The numerical
+core never imports them.
+
+- :mod:`ecogsteer.viz.rerun`: live or saved Rerun recordings (rerun-sdk 0.41).
+- :mod:`ecogsteer.viz.figures`: matplotlib figures (Agg canvas, no display).
+
+The sub-modules are not imported here, so that ``import ecogsteer.viz`` pulls
+in neither matplotlib nor Rerun.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["as_array"]
+
+
+def as_array(value, name: str, *, ndim: int | tuple[int, ...], shape: tuple | None = None) -> np.ndarray:
+    """Validate a finite float array of a given dimensionality (and shape).
+
+    Parameters
+    ----------
+    value : array_like
+        The input.
+    name : str
+        What to call it in error messages.
+    ndim : int or tuple of int
+        The accepted number(s) of dimensions.
+    shape : tuple of (int or None), optional
+        Expected length along each axis (``None`` = any); only checked when
+        its length equals the array's ``ndim``.
+
+    Returns
+    -------
+    ndarray of float64
+
+    Raises
+    ------
+    ValueError
+        If the input is not numeric, has the wrong shape, or contains NaN/inf.
+    """
+    try:
+        a = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} is not a numeric array: {exc}") from None
+    allowed = (ndim,) if isinstance(ndim, int) else tuple(ndim)
+    if a.ndim not in allowed:
+        want = " or ".join(f"{d}-D" for d in allowed)
+        raise ValueError(f"{name} must be {want}, got shape {a.shape}")
+    if shape is not None and len(shape) == a.ndim:
+        for axis, (got, want) in enumerate(zip(a.shape, shape)):
+            if want is not None and got != want:
+                raise ValueError(f"{name} must have length {want} along axis {axis}, got shape {a.shape}")
+    if not np.all(np.isfinite(a)):
+        bad = np.argwhere(~np.isfinite(a))[0]
+        raise ValueError(f"{name} contains non-finite values (first at index {tuple(int(i) for i in bad)})")
+    return a

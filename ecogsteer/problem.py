@@ -158,6 +158,11 @@ def problem_from_dict(d: dict, source: str | None = None, name: str = "steering"
     unknown_c = sorted(set(cons) - {"u_max", "u_tilde_max", "x_max", "objective"})
     if unknown_c:
         raise ProblemError(f"unknown key(s) constraints.{', constraints.'.join(unknown_c)}{where}")
+    for key, sec, allowed in (("network", net, {"alpha", "A", "B"}), ("target", tgt, {"alpha", "A"}),
+                              ("state", st, {"x0", "xd"})):
+        extra = sorted(set(sec) - allowed)
+        if extra:
+            raise ProblemError(f"unknown key(s) {', '.join(key + '.' + e for e in extra)}{where}")
     if "horizon" not in d:
         raise ProblemError(f"missing key horizon{where}")
     try:

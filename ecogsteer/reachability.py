@@ -13,9 +13,9 @@ default, so ``x[T] − G_T x0 = C_T · vec(ũ)`` with ``vec(ũ) = ũ.reshape(-1)
 ``[G_0 B … G_{T−1} B]``, which multiplies the inputs in reverse time order.
 
 The minimum-energy input uses the **right** pseudo-inverse (errata 1),
-``ũ = C_Tᵀ (C_T C_Tᵀ)⁻¹ (x_d − G_T x0)``, computed through the ``n × n``
-Gramian ``W_T = C_T C_Tᵀ = Σ_k H_k H_kᵀ`` (``H_k = G_k B``); no ``Tp × Tp``
-matrix is ever formed.  For α = 0 everything reduces to the classical
+``ũ = C_Tᵀ (C_T C_Tᵀ)⁻¹ (x_d − G_T x0)``, with the ``n × n`` Gramian
+``W_T = C_T C_Tᵀ = Σ_k H_k H_kᵀ`` (``H_k = G_k B``) obtained as ``RᵀR`` from a
+thin QR factorisation of ``C_Tᵀ``; no ``Tp × Tp`` matrix is ever formed.  For α = 0 everything reduces to the classical
 controllability matrix ``[B, AB, …, A^{T−1}B]``.
 """
 
@@ -128,22 +128,21 @@ def _apply_C(H, v):
     return np.einsum("knp,kp->n", H, v[::-1])
 
 
-def _apply_Ct(H, lam):
-    # C_Tᵀ λ, as a (T, p) sequence: ũ[j] = H_{T−1−j}ᵀ λ
-    return np.einsum("knp,n->kp", H, lam)[::-1]
-
-
 def min_energy_input(loop: MemoryLoop, x0, xd, horizon: int, memory=None,
-                     H: np.ndarray | None = None, refine: int = 3) -> MinEnergyResult:
+                     H: np.ndarray | None = None, refine: int = 1) -> MinEnergyResult:
     """Least-energy ``ũ`` with ``x[T] = x_d`` on a loop (Theorem 4, errata 1–2).
 
-    ``ũ = C_Tᵀ W_T⁻¹ (x_d − G_T x0)`` with ``W_T = C_T C_Tᵀ``.  ``W_T`` is
-    factorised once (Cholesky, or an eigen-decomposition pseudo-inverse when it
-    is rank-deficient) and the solution is polished by iterative refinement
-    with ``C_T`` applied blockwise, so the terminal residual reaches rounding
-    level even for ill-conditioned Gramians.  When ``rank W_T < n`` the target
-    is not reachable and the result is the least-squares compromise of
-    minimum norm (``reachable`` is False).
+    The corrected Theorem 4 is ``ũ = C_Tᵀ W_T⁻¹ (x_d − G_T x0)`` with the
+    Gramian ``W_T = C_T C_Tᵀ``.  Forming ``W_T`` squares the condition number
+    and loses the terminal accuracy on loops that grow fast, so the same
+    minimum-norm solution is computed from a thin QR factorisation
+    ``C_Tᵀ = Q R`` (``Tp × n`` and ``n × n``; no ``Tp × Tp`` matrix):
+    ``W_T = RᵀR``, and with ``R = U S Vᵀ``, ``ũ = Q U S⁻¹ Vᵀ (x_d − G_T x0)``.
+    The Gramian's rank and condition number are those of ``S²``.  When
+    ``rank W_T < n`` the target is not reachable and the result is the
+    least-squares compromise of minimum norm (``reachable`` is False).  One
+    step of iterative refinement with ``C_T`` applied blockwise polishes the
+    terminal residual to rounding level.
 
     Parameters
     ----------
@@ -162,31 +161,25 @@ def min_energy_input(loop: MemoryLoop, x0, xd, horizon: int, memory=None,
     xd = np.asarray(xd, float)
     if H is None:
         H = impulse_blocks(loop, horizon, memory)
+    T, _, p = H.shape
     free = propagate(loop, x0, horizon=horizon, memory=memory)[-1]
     b = xd - free
-    W = gramian(H)
-    info = gramian_info(W)
-    scale = np.sqrt(np.maximum(np.diag(W), np.finfo(float).tiny))
-    Ws = W / scale[:, None] / scale[None, :]  # Jacobi scaling before factorising
-    if info.rank == n:
-        try:
-            cho = linalg.cho_factor(Ws, lower=True, check_finite=False)
-            solve = lambda r: linalg.cho_solve(cho, r / scale, check_finite=False) / scale
-        except linalg.LinAlgError:
-            cho = None
-        if cho is None:
-            info = GramianInfo(info.rank - 1, info.condition, info.eigenvalues, info.tol)
-    if info.rank < n:
-        ev, V = np.linalg.eigh((Ws + Ws.T) / 2)
-        keep = ev > ev.max() * n * np.finfo(float).eps * 10
-        pinv = (V[:, keep] / ev[keep]) @ V[:, keep].T
-        solve = lambda r: pinv @ (r / scale) / scale
-    lam = solve(b)
+    Ct = np.ascontiguousarray(H[::-1].transpose(0, 2, 1)).reshape(T * p, n)  # C_Tᵀ, time order
+    Q, R = linalg.qr(Ct, mode="economic", check_finite=False)
+    U, S, Vt = linalg.svd(R, check_finite=False)
+    tol = (S[0] if S.size else 0.0) * max(n, T * p) * np.finfo(float).eps
+    r = int(np.sum(S > tol)) if S.size and S[0] > 0 else 0
+
+    def solve(rhs):
+        return Q @ (U[:, :r] @ ((Vt[:r] @ rhs) / S[:r]))
+
+    v = solve(b)
     for _ in range(refine):
-        r = b - _apply_C(H, _apply_Ct(H, lam))
-        lam = lam + solve(r)
-    u_tilde = _apply_Ct(H, lam)
+        v = v + solve(b - Ct.T @ v)
+    u_tilde = v.reshape(T, p)
     residual = float(np.linalg.norm(b - _apply_C(H, u_tilde)))
+    W = R.T @ R
     W.setflags(write=False)
-    return MinEnergyResult(u_tilde=u_tilde, free_response=free, gramian=W, rank=info.rank,
-                           condition=info.condition, reachable=info.rank == n, residual=residual)
+    cond = float((S[0] / S[-1]) ** 2) if S.size and S[-1] > 0 else float("inf")
+    return MinEnergyResult(u_tilde=u_tilde, free_response=free, gramian=W, rank=r,
+                           condition=cond, reachable=r == n, residual=residual)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["as_array"]
+__all__ = ["as_array", "as_names"]
 
 
 def as_array(value, name: str, *, ndim: int | tuple[int, ...], shape: tuple | None = None) -> np.ndarray:
@@ -59,3 +59,24 @@ def as_array(value, name: str, *, ndim: int | tuple[int, ...], shape: tuple | No
         bad = np.argwhere(~np.isfinite(a))[0]
         raise ValueError(f"{name} contains non-finite values (first at index {tuple(int(i) for i in bad)})")
     return a
+
+
+def as_names(names, n: int | None = None, what: str = "channels") -> list[str]:
+    """Validate a sequence of ``n`` distinct, non-empty names (channel names).
+
+    Raises
+    ------
+    ValueError
+        If the count differs from ``n``, a name is empty, or names repeat.
+    """
+    if isinstance(names, str):
+        raise ValueError(f"{what} must be a sequence of names, got a single string {names!r}")
+    out = [str(c) for c in np.asarray(names, dtype=object).ravel()] if names is not None else []
+    if n is not None and len(out) != n:
+        raise ValueError(f"{what} has {len(out)} names, expected {n}")
+    if any(not c for c in out):
+        raise ValueError(f"{what} contains an empty name")
+    if len(set(out)) != len(out):
+        dup = sorted({c for c in out if out.count(c) > 1})
+        raise ValueError(f"{what} contains duplicate names: {dup}")
+    return out

@@ -1,0 +1,765 @@
+"""Reading intracranial recordings into a small, privacy-safe :class:`Recording`.
+
+Formats (all through MNE-Python, see :data:`SUPPORTED_EXTENSIONS`):
+
+- EDF / BDF (``mne.io.read_raw_edf`` / ``read_raw_bdf``), BrainVision ``.vhdr``
+  and FIF, read lazily (only the requested slice is read from disk);
+- BIDS iEEG: a BIDS root folder holding one ``*_ieeg.*`` recording, or such a
+  file inside a BIDS tree (``mne_bids.read_raw_bids``).  A ``*_ieeg.edf`` (or
+  other) file with ``*_channels.tsv`` / ``*_events.tsv`` of the same prefix next
+  to it, outside a full BIDS tree, gets the same treatment;
+- MATLAB ``.mat`` with ``evData`` (channels × samples) and ``Fs``, v5 (SciPy)
+  and v7.3 (HDF5, h5py; such arrays are stored transposed), and the NeuroVista
+  layout: one variable ``Seizure`` (samples × channels) without a sampling rate,
+  which then must be given as ``sfreq=``.  Values are taken as µV (scaled by
+  1e-6 to volts) unless ``scale=`` says otherwise;
+- the R ``.rda`` ``Epoch`` object of the EZFragility package (xarray table
+  channels × samples, ``metaData$samplingRate``, time labels in seconds relative
+  to the seizure onset).  Values are taken as nV (scaled by 1e-9) unless
+  ``scale=`` says otherwise; the time-zero label gives the onset.
+
+Channel names carrying the Nihon Kohden ``POL `` prefix are stripped.  BIDS
+``channels.tsv`` gives the channel types (EKG/ECG → ``ecg``) and the bad
+channels (``status == "bad"``); ``events.tsv`` rows whose ``trial_type`` or
+``value`` contains "onset" or "offset" (case-insensitive) give the seizure
+onset and offset.  Formats that cannot store channel types (EDF, BDF,
+BrainVision, ``.mat``, ``.rda``) without a ``channels.tsv`` have their
+channels typed ECoG, except EKG/ECG/EOG/EMG-named ones.
+
+Privacy: unless ``keep_identifiers=True`` the MNE measurement info is
+anonymised right after reading (``raw.anonymize()``, then ``subject_info``,
+``experimenter``, ``device_info``, ``helium_info``, ``description`` and the
+project fields are cleared); :meth:`Recording.info_summary` and ``repr`` show
+only the file name, rates, channel names, bad channels and seizure marks.
+Nothing from a header or ``participants.tsv`` is logged.
+"""
+
+from __future__ import annotations
+
+import difflib
+import logging
+import re
+import warnings
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from .preprocess import detect_bad_channels_chunked
+
+__all__ = ["RecordingError", "Recording", "read_recording", "SUPPORTED_EXTENSIONS"]
+
+logger = logging.getLogger(__name__)
+
+#: File extensions :func:`read_recording` understands (a BIDS root folder works too).
+SUPPORTED_EXTENSIONS = (".edf", ".bdf", ".vhdr", ".fif", ".fif.gz", ".mat", ".rda", ".rdata")
+
+_BIDS_DATA_EXTENSIONS = (".edf", ".bdf", ".vhdr", ".fif")
+_ONSET_SOURCES = ("annotation", "bids_events", "user", None)
+_BIDS_TYPES = {
+    "ECOG": "ecog", "SEEG": "seeg", "DBS": "dbs", "EEG": "eeg", "ECG": "ecg", "EKG": "ecg",
+    "EOG": "eog", "VEOG": "eog", "HEOG": "eog", "EMG": "emg", "MISC": "misc", "TRIG": "stim",
+    "RESP": "resp", "TEMP": "temperature", "GSR": "gsr", "REF": "misc", "PD": "misc",
+}
+_NAME_TYPES = ((re.compile(r"^(EKG|ECG)", re.I), "ecg"), (re.compile(r"^EOG", re.I), "eog"),
+               (re.compile(r"^EMG", re.I), "emg"))
+_NK_PREFIX = re.compile(r"^POL\s+")
+_DEFAULT_SCALE = {"mat": 1e-6, "mat-v7.3": 1e-6, "rda": 1e-9}
+#: Samples per chunk when a whole recording is scanned for bad channels.
+_SCAN_CHUNK_SECONDS = 60.0
+
+
+class RecordingError(ValueError):
+    """A recording cannot be read or used as asked; the message names the file."""
+
+
+# --------------------------------------------------------------------------- Recording
+
+
+@dataclass(frozen=True, eq=False, repr=False)
+class Recording:
+    """A recording opened for analysis: which channels, which rate, which seizure marks.
+
+    Attributes
+    ----------
+    raw : mne.io.BaseRaw
+        The MNE object (may be unloaded: data stay on disk).
+    path : str
+        The file (or BIDS root) that was read.
+    format : str
+        ``"edf"``, ``"bdf"``, ``"brainvision"``, ``"fif"``, ``"bids"``, ``"mat"``,
+        ``"mat-v7.3"`` or ``"rda"``.
+    sfreq : float
+        Sampling rate (Hz).
+    channels : tuple of str
+        The channels in use, in order (the columns of :meth:`get_data`).
+    bad_channels : dict
+        Excluded channels, ``name -> reason`` (e.g. ``"channels.tsv: bad"``,
+        ``"flat: …"``, ``"non-finite: 12 samples"``, ``"extreme: …"``).
+    onset, offset : float or None
+        Seizure onset/offset in seconds from the first sample.
+    onset_source : str or None
+        ``"annotation"``, ``"bids_events"``, ``"user"`` or None.
+    duration : float
+        ``n_samples / sfreq`` (s).
+    n_samples : int
+    channel_types : tuple of str
+        MNE types of :attr:`channels`.
+    sidecars : tuple of str
+        Names of the BIDS sidecar files used.
+    """
+
+    raw: object
+    path: str
+    format: str
+    sfreq: float
+    channels: tuple
+    bad_channels: dict
+    onset: float | None = None
+    offset: float | None = None
+    onset_source: str | None = None
+    channel_types: tuple = ()
+    sidecars: tuple = ()
+    n_samples: int = field(init=False)
+    duration: float = field(init=False)
+
+    def __post_init__(self):
+        raw = self.raw
+        name = Path(self.path).name
+        chans = tuple(str(c) for c in self.channels)
+        if not chans:
+            raise RecordingError(f"{name}: no channels selected")
+        missing = [c for c in chans if c not in raw.ch_names]
+        if missing:
+            raise RecordingError(f"{name}: channels {missing} are not in the recording")
+        if len(set(chans)) != len(chans):
+            raise RecordingError(f"{name}: duplicate channel names in {chans}")
+        if abs(float(self.sfreq) - raw.info["sfreq"]) > 1e-9 * raw.info["sfreq"]:
+            raise RecordingError(f"{name}: sfreq {self.sfreq} differs from the data's {raw.info['sfreq']}")
+        if self.onset_source not in _ONSET_SOURCES:
+            raise RecordingError(f"{name}: onset_source must be one of {_ONSET_SOURCES}, got {self.onset_source!r}")
+        types = dict(zip(raw.ch_names, raw.get_channel_types()))
+        object.__setattr__(self, "channels", chans)
+        object.__setattr__(self, "sfreq", float(self.sfreq))
+        object.__setattr__(self, "bad_channels", {str(k): str(v) for k, v in self.bad_channels.items()})
+        object.__setattr__(self, "channel_types", tuple(types[c] for c in chans))
+        object.__setattr__(self, "sidecars", tuple(self.sidecars))
+        object.__setattr__(self, "n_samples", int(raw.n_times))
+        object.__setattr__(self, "duration", float(raw.n_times / self.sfreq))
+
+    @property
+    def name(self) -> str:
+        """The file name, without its folders."""
+        return Path(self.path).name
+
+    @property
+    def n_channels(self) -> int:
+        return len(self.channels)
+
+    def __repr__(self) -> str:
+        return (
+            f"Recording(file={self.name!r}, format={self.format!r}, sfreq={self.sfreq:g}, "
+            f"n_channels={self.n_channels}, n_samples={self.n_samples}, duration={self.duration:g}, "
+            f"n_bad={len(self.bad_channels)}, onset={self.onset}, offset={self.offset}, "
+            f"onset_source={self.onset_source!r})"
+        )
+
+    def _check_slice(self, start, stop) -> tuple[int, int]:
+        start = 0 if start is None else int(start)
+        stop = self.n_samples if stop is None else int(stop)
+        if not 0 <= start < stop <= self.n_samples:
+            raise RecordingError(
+                f"{self.name}: sample range [{start}, {stop}) is not inside [0, {self.n_samples})"
+            )
+        return start, stop
+
+    def get_data(self, start: int | None = 0, stop: int | None = None) -> np.ndarray:
+        """Samples ``start … stop-1`` of the channels in use, read from disk if needed.
+
+        Returns
+        -------
+        ndarray of float64, shape (stop - start, n_channels)
+            Time-first, in volts (or the unit scale documented for the format).
+        """
+        start, stop = self._check_slice(start, stop)
+        data = self.raw.get_data(picks=list(self.channels), start=start, stop=stop, verbose="error")
+        return np.ascontiguousarray(data.T, dtype=np.float64)
+
+    def exclude(self, bad_channels: dict) -> "Recording":
+        """A copy without the channels ``bad_channels`` (name -> reason), which are added to the bads."""
+        chans = tuple(c for c in self.channels if c not in bad_channels)
+        if not chans:
+            raise RecordingError(
+                f"{self.name}: no channels left after excluding bad channels {dict(bad_channels)}"
+            )
+        return replace(self, channels=chans, bad_channels={**self.bad_channels, **bad_channels})
+
+    def find_bad_channels(
+        self, start: int | None = 0, stop: int | None = None, *, chunk_seconds: float = _SCAN_CHUNK_SECONDS,
+        flat_tol: float = 1e-3, z_thresh: float = 5.0, max_ptp: float | None = 1.0,
+    ) -> dict[str, str]:
+        """Flat, non-finite and extreme channels among :attr:`channels`, over samples ``start … stop-1``.
+
+        The data are read chunk by chunk (``chunk_seconds`` each), never whole;
+        see :func:`ecogsteer.preprocess.classify_channels` for the rules.
+        """
+        start, stop = self._check_slice(start, stop)
+        step = max(int(round(chunk_seconds * self.sfreq)), 1)
+        chunks = (self.get_data(a, min(a + step, stop)) for a in range(start, stop, step))
+        return detect_bad_channels_chunked(
+            chunks, self.channels, flat_tol=flat_tol, z_thresh=z_thresh, max_ptp=max_ptp
+        )
+
+    def info_summary(self) -> dict:
+        """A JSON-ready summary, safe to log or report: no identifiers, no folders."""
+        return {
+            "file": self.name,
+            "format": self.format,
+            "sfreq": self.sfreq,
+            "n_channels": self.n_channels,
+            "n_samples": self.n_samples,
+            "duration": self.duration,
+            "channels": list(self.channels),
+            "channel_types": list(self.channel_types),
+            "bad_channels": dict(self.bad_channels),
+            "onset": self.onset,
+            "offset": self.offset,
+            "onset_source": self.onset_source,
+            "sidecars": list(self.sidecars),
+        }
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _err(path, msg) -> RecordingError:
+    return RecordingError(f"{Path(path).name}: {msg}")
+
+
+def _extension(path: Path) -> str:
+    name = path.name.lower()
+    if name.endswith(".fif.gz"):
+        return ".fif.gz"
+    return path.suffix.lower()
+
+
+def _bids_prefix(path: Path) -> str | None:
+    """``sub-01_..._run-1`` for ``sub-01_..._run-1_ieeg.edf`` (None if not a BIDS-style name)."""
+    m = re.match(r"^(.+)_(ieeg|eeg)\.", path.name)
+    return m.group(1) if m else None
+
+
+def _in_bids_tree(path: Path) -> bool:
+    """A ``*_ieeg.*`` file in ``<root>/sub-*/[ses-*/]ieeg/`` with ``<root>/dataset_description.json``."""
+    if _bids_prefix(path) is None or path.parent.name not in ("ieeg", "eeg"):
+        return False
+    for parent in path.parents:
+        if parent.name.startswith("sub-"):
+            return (parent.parent / "dataset_description.json").is_file()
+    return False
+
+
+def _find_bids_recording(root: Path) -> Path:
+    found = sorted(
+        p for p in root.glob("sub-*/**/*_ieeg.*")
+        if _extension(p) in _BIDS_DATA_EXTENSIONS and p.parent.name == "ieeg"
+    )
+    if not found:
+        raise _err(root, "no sub-*/…/ieeg/*_ieeg.{edf,bdf,vhdr,fif} recording in this BIDS folder")
+    if len(found) > 1:
+        listing = ", ".join(str(p.relative_to(root)) for p in found[:10])
+        raise _err(root, f"holds {len(found)} iEEG recordings; pass one of them: {listing}")
+    return found[0]
+
+
+def _read_tsv(path: Path):
+    import pandas as pd
+
+    try:
+        # keep_default_na=False keeps a channel literally named "N/A"
+        return pd.read_csv(path, sep="\t", dtype=str, keep_default_na=False)
+    except Exception as exc:  # pandas raises several types
+        raise _err(path, f"cannot read this TSV file ({type(exc).__name__})") from None
+
+
+def _strip_nk_prefix(raw) -> None:
+    """Rename ``POL G1`` → ``G1`` (Nihon Kohden), unless that would duplicate a name."""
+    names = raw.ch_names
+    mapping = {}
+    taken = set(names)
+    for n in names:
+        new = _NK_PREFIX.sub("", n)
+        if new != n and new and new not in taken:
+            mapping[n] = new
+            taken.add(new)
+    if mapping:
+        raw.rename_channels(mapping, verbose="error")
+
+
+def _apply_channels_tsv(raw, tsv: Path) -> dict[str, str]:
+    """Align names with ``channels.tsv``, set its types, return its bad channels with reasons."""
+    df = _read_tsv(tsv)
+    if "name" not in df.columns:
+        raise _err(tsv, f"has no 'name' column (columns: {list(df.columns)})")
+    names = list(df["name"])
+    if names != raw.ch_names:
+        if len(names) == len(raw.ch_names) and len(set(names)) == len(names):
+            if set(names) == set(raw.ch_names):
+                raw.reorder_channels(names)
+            else:  # BIDS: the rows follow the data file's channel order
+                mapping = {o: n for o, n in zip(raw.ch_names, names) if o != n}
+                logger.info("%s: %d channels renamed after channels.tsv", tsv.name, len(mapping))
+                raw.rename_channels(mapping, verbose="error")
+        else:
+            logger.warning(
+                "%s lists %d channels, the data file %d; only the matching names are used",
+                tsv.name, len(names), len(raw.ch_names),
+            )
+    rows = {n: r for n, r in zip(df["name"], df.to_dict("records")) if n in raw.ch_names}
+    if "type" in df.columns:
+        types = {n: _BIDS_TYPES.get(r["type"].strip().upper(), "misc") for n, r in rows.items()}
+        raw.set_channel_types(types, on_unit_change="ignore", verbose="error")
+    bads = {}
+    if "status" in df.columns:
+        for n, r in rows.items():
+            if r["status"].strip().lower() == "bad":
+                desc = r.get("status_description", "").strip()
+                bads[n] = "channels.tsv: bad" + (f" ({desc})" if desc and desc.lower() != "n/a" else "")
+    return bads
+
+
+def _seizure_marks(onsets, durations, descriptions) -> tuple[float | None, float | None]:
+    """Earliest onset mark and the first offset mark after it.
+
+    A description containing "offset" is an offset, one containing "onset" an
+    onset; "seizure" (or "sz") alone is an onset and, with a positive duration,
+    also gives the offset ``onset + duration``.
+    """
+    on, off = [], []
+    for t, d, desc in zip(onsets, durations, descriptions):
+        s = str(desc).lower()
+        t, d = float(t), float(d) if np.isfinite(float(d)) else 0.0
+        if "offset" in s:
+            off.append(t)
+        elif "onset" in s:
+            on.append(t)
+        elif re.search(r"seizure|\bsz\b", s):
+            on.append(t)
+            if d > 0:
+                off.append(t + d)
+    onset = min(on) if on else None
+    later = [t for t in off if onset is None or t > onset]
+    return onset, (min(later) if later else None)
+
+
+def _marks_from_events_tsv(tsv: Path):
+    df = _read_tsv(tsv)
+    if "onset" not in df.columns:
+        raise _err(tsv, f"has no 'onset' column (columns: {list(df.columns)})")
+    desc = [
+        " ".join(str(r.get(c, "")) for c in ("trial_type", "value") if str(r.get(c, "")).lower() != "n/a")
+        for r in df.to_dict("records")
+    ]
+    num = lambda col: [float(v) if v not in ("", "n/a") else 0.0 for v in df[col]] if col in df else [0.0] * len(df)
+    try:
+        return _seizure_marks(num("onset"), num("duration"), desc)
+    except ValueError:
+        raise _err(tsv, "has non-numeric onset/duration values") from None
+
+
+def _marks_from_annotations(raw):
+    ann = raw.annotations
+    if len(ann) == 0:
+        return None, None
+    # annotation onsets count from meas_date when orig_time is set, else from the first sample
+    shift = raw.first_time if ann.orig_time is not None else 0.0
+    return _seizure_marks(ann.onset - shift, ann.duration, ann.description)
+
+
+def _retype_untyped(raw) -> None:
+    """Type channels of formats without channel types: ECoG, or ECG/EOG/EMG by name."""
+    types = {}
+    for n, t in zip(raw.ch_names, raw.get_channel_types()):
+        if t != "eeg":
+            continue
+        types[n] = next((kind for rx, kind in _NAME_TYPES if rx.match(n)), "ecog")
+    if types:
+        raw.set_channel_types(types, on_unit_change="ignore", verbose="error")
+
+
+def _anonymize(raw) -> None:
+    """Remove identifiers from ``raw.info`` (MNE's anonymize plus the fields it only shifts)."""
+    raw.anonymize(verbose="error")
+    with raw.info._unlock():
+        for key in ("subject_info", "experimenter", "device_info", "helium_info", "description",
+                    "proj_name", "proj_id"):
+            if key in raw.info:
+                raw.info[key] = None
+
+
+def _array_raw(data, names, sfreq):
+    import mne
+
+    info = mne.create_info([str(n) for n in names], float(sfreq), "ecog")
+    return mne.io.RawArray(data, info, verbose="error")
+
+
+def _check_sfreq_arg(path, sfreq, file_sfreq):
+    if sfreq is None:
+        return
+    if abs(float(sfreq) - float(file_sfreq)) > 1e-6 * float(file_sfreq):
+        raise _err(
+            path, f"sfreq={float(sfreq):g} Hz was given but the file's sampling rate is "
+            f"{float(file_sfreq):g} Hz: a sampling rate that does not match"
+        )
+
+
+def _positive_sfreq(path, value, what):
+    try:
+        fs = float(np.asarray(value, dtype=float).squeeze())
+    except (TypeError, ValueError):
+        raise _err(path, f"{what} is not a number (shape {np.shape(value)})") from None
+    if not np.isfinite(fs) or fs <= 0:
+        raise _err(path, f"{what} must be a positive sampling rate, got {fs}")
+    return fs
+
+
+# --------------------------------------------------------------------------- .mat
+
+
+def _mat73_variables(path: Path) -> dict:
+    import h5py
+
+    with h5py.File(path, "r") as f:
+        return {k: (tuple(reversed(v.shape)) if isinstance(v, h5py.Dataset) else "struct") for k, v in f.items()
+                if not k.startswith("#")}
+
+
+def _read_mat(path: Path, sfreq, scale):
+    import h5py
+    import scipy.io
+
+    v73 = h5py.is_hdf5(path)
+    try:
+        found = _mat73_variables(path) if v73 else {n: s for n, s, _ in scipy.io.whosmat(path)}
+    except Exception as exc:  # not a MAT file, or a damaged one
+        raise _err(path, f"cannot be read as a MATLAB file ({type(exc).__name__}: {exc})") from None
+
+    def load(names):
+        if v73:
+            with h5py.File(path, "r") as f:
+                # MATLAB v7.3 stores arrays column-major: h5py sees the transpose
+                return {n: np.asarray(f[n][()]).T for n in names}
+        return scipy.io.loadmat(path, variable_names=names)
+
+    listing = ", ".join(f"{k} {v}" for k, v in found.items()) or "none"
+    fmt = "mat-v7.3" if v73 else "mat"
+    if "evData" in found and "Fs" in found:
+        d = load(["evData", "Fs"])
+        data, file_fs = np.asarray(d["evData"]), _positive_sfreq(path, d["Fs"], "Fs")
+        _check_sfreq_arg(path, sfreq, file_fs)
+        if data.ndim != 2:
+            raise _err(path, f"evData must be 2-D (channels × samples), got shape {data.shape}")
+        if data.shape[0] > data.shape[1]:
+            raise _err(path, f"evData has shape {data.shape}: expected channels × samples; is it transposed?")
+    elif list(found) == ["Seizure"]:  # NeuroVista layout: samples × channels, no rate
+        if sfreq is None:
+            raise _err(
+                path, "holds only the variable 'Seizure' (samples × channels, NeuroVista layout) and no "
+                "sampling rate: pass sfreq= (NeuroVista data are sampled at 400 Hz)"
+            )
+        file_fs = _positive_sfreq(path, sfreq, "sfreq")
+        data = np.asarray(load(["Seizure"])["Seizure"])
+        if data.ndim != 2 or data.shape[0] < data.shape[1]:
+            raise _err(path, f"Seizure must be 2-D (samples × channels), got shape {data.shape}")
+        data = data.T
+    else:
+        raise _err(path, f"needs the variables 'evData' (channels × samples) and 'Fs'; found: {listing}")
+    if not np.issubdtype(data.dtype, np.number) or np.iscomplexobj(data):
+        raise _err(path, f"the signal must be real numbers, got dtype {data.dtype}")
+    data = data.astype(np.float64) * scale
+    names = [f"ch{i + 1}" for i in range(data.shape[0])]
+    return _array_raw(data, names, file_fs), fmt
+
+
+# --------------------------------------------------------------------------- .rda
+
+
+def _read_rda(path: Path, sfreq, scale):
+    import rdata
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "Missing constructor for R class Epoch"
+            objs = rdata.conversion.convert(rdata.parser.parse_file(path))
+    except Exception as exc:
+        raise _err(path, f"cannot be read as an R data file ({type(exc).__name__})") from None
+    epochs = {k: v for k, v in objs.items() if hasattr(v, "table") and hasattr(v.table, "coords")}
+    if len(epochs) != 1:
+        raise _err(
+            path, "needs exactly one EZFragility Epoch object (with a channels × samples 'table'); "
+            f"found objects: {list(objs)}"
+        )
+    obj = next(iter(epochs.values()))
+    tab = obj.table
+    values = np.asarray(tab.values, dtype=np.float64)
+    if values.ndim != 2:
+        raise _err(path, f"the Epoch table must be 2-D (channels × samples), got shape {values.shape}")
+    dims = list(tab.dims)
+    names = [str(c) for c in tab.coords[dims[0]].values] if dims[0] in tab.coords else None
+    names = names or [f"ch{i + 1}" for i in range(values.shape[0])]
+    meta = getattr(obj, "metaData", None)
+    file_fs = None
+    if meta is not None and hasattr(meta, "columns") and "samplingRate" in meta.columns:
+        file_fs = _positive_sfreq(path, meta["samplingRate"].iloc[0], "metaData$samplingRate")
+        _check_sfreq_arg(path, sfreq, file_fs)
+    elif sfreq is None:
+        raise _err(path, "has no metaData$samplingRate: pass sfreq=")
+    fs = file_fs if file_fs is not None else _positive_sfreq(path, sfreq, "sfreq")
+    raw = _array_raw(values * scale, names, fs)
+    if dims[1] in tab.coords:
+        try:
+            t_rel = np.array([float(s) for s in tab.coords[dims[1]].values])
+        except ValueError:
+            t_rel = None
+        if t_rel is not None and t_rel.size > 1:
+            if not np.allclose(np.diff(t_rel), 1 / fs, rtol=1e-3):
+                raise _err(path, f"time labels are not spaced 1/{fs:g} s apart: a sampling rate that does not match")
+            if t_rel[0] <= 0 <= t_rel[-1]:
+                import mne
+
+                t0 = int(np.argmin(np.abs(t_rel))) / fs
+                raw.set_annotations(mne.Annotations([t0], [0.0], ["seizure onset"]))
+    return raw, "rda"
+
+
+# --------------------------------------------------------------------------- MNE formats
+
+
+def _read_mne(path: Path, ext: str, preload: bool, sfreq):
+    import mne
+
+    readers = {
+        ".edf": ("edf", mne.io.read_raw_edf), ".bdf": ("bdf", mne.io.read_raw_bdf),
+        ".vhdr": ("brainvision", mne.io.read_raw_brainvision), ".fif": ("fif", mne.io.read_raw_fif),
+        ".fif.gz": ("fif", mne.io.read_raw_fif),
+    }
+    fmt, reader = readers[ext]
+    try:
+        raw = reader(path, preload=preload, verbose="error")
+    except Exception as exc:
+        raise _err(path, f"cannot be read as {fmt.upper()} ({type(exc).__name__}: {exc})") from None
+    _check_sfreq_arg(path, sfreq, raw.info["sfreq"])
+    if fmt in ("edf", "bdf"):
+        _strip_nk_prefix(raw)
+    return raw, fmt
+
+
+def _read_bids(path: Path, preload: bool, sfreq):
+    import mne_bids
+
+    bp = mne_bids.get_bids_path_from_fname(path, verbose="error")
+    raw = mne_bids.read_raw_bids(
+        bp, extra_params={"preload": preload}, on_ch_mismatch="rename", verbose="error"
+    )
+    _check_sfreq_arg(path, sfreq, raw.info["sfreq"])
+    return raw
+
+
+def _sidecar(path: Path, suffix: str) -> Path | None:
+    prefix = _bids_prefix(path)
+    if prefix is None:
+        return None
+    p = path.parent / f"{prefix}_{suffix}.tsv"
+    return p if p.is_file() else None
+
+
+def _load(path: Path, *, sfreq, scale, preload):
+    """Read ``path``; return (raw, format, file bads, onset, offset, onset source, sidecars)."""
+    ext = _extension(path)
+    if path.is_dir():
+        if not (path / "dataset_description.json").is_file():
+            raise _err(path, "is a folder but not a BIDS root (no dataset_description.json)")
+        path = _find_bids_recording(path)
+        ext = _extension(path)
+    if ext not in SUPPORTED_EXTENSIONS:
+        raise _err(path, f"unsupported file type {ext or '(none)'!r}; supported: "
+                   f"{', '.join(SUPPORTED_EXTENSIONS)} or a BIDS root folder")
+    if scale is not None and ext not in (".mat", ".rda", ".rdata"):
+        raise _err(path, "scale= applies only to .mat and .rda files (other formats carry their units)")
+    bads: dict[str, str] = {}
+    sidecars = []
+    if ext == ".mat":
+        raw, fmt = _read_mat(path, sfreq, _DEFAULT_SCALE["mat"] if scale is None else float(scale))
+    elif ext in (".rda", ".rdata"):
+        raw, fmt = _read_rda(path, sfreq, _DEFAULT_SCALE["rda"] if scale is None else float(scale))
+    else:
+        raw = None
+        if _in_bids_tree(path):
+            try:
+                raw, fmt = _read_bids(path, preload, sfreq), "bids"
+            except RecordingError:
+                raise
+            except Exception as exc:
+                logger.warning("%s: mne-bids could not read it (%s); reading the file and its sidecars",
+                               path.name, type(exc).__name__)
+        if raw is None:
+            raw, fmt = _read_mne(path, ext, preload, sfreq)
+        bads.update({b: "marked bad in the file" for b in raw.info["bads"]})
+        chan_tsv = _sidecar(path, "channels")
+        if chan_tsv is not None:
+            bads.update(_apply_channels_tsv(raw, chan_tsv))
+            sidecars.append(chan_tsv.name)
+        elif fmt in ("edf", "bdf", "brainvision"):
+            _retype_untyped(raw)
+    if fmt in ("mat", "mat-v7.3", "rda"):
+        _retype_untyped(raw)
+    raw.info["bads"] = [b for b in raw.ch_names if b in bads]
+    onset = offset = source = None
+    ev_tsv = _sidecar(path, "events") if fmt not in ("mat", "mat-v7.3", "rda") else None
+    if ev_tsv is not None:
+        sidecars.append(ev_tsv.name)
+        onset, offset = _marks_from_events_tsv(ev_tsv)
+        source = "bids_events" if onset is not None or offset is not None else None
+    if source is None:
+        onset, offset = _marks_from_annotations(raw)
+        source = "annotation" if onset is not None or offset is not None else None
+    return raw, fmt, bads, onset, offset, source, tuple(sidecars), path
+
+
+def _close_matches(name, names) -> str:
+    lower = {n.lower(): n for n in names}
+    close = difflib.get_close_matches(name, names, n=5, cutoff=0.6)
+    close += [lower[m] for m in difflib.get_close_matches(name.lower(), list(lower), n=5, cutoff=0.6)]
+    close = list(dict.fromkeys(close))
+    return f"; close matches: {close}" if close else ""
+
+
+def _select_channels(path, raw, bads, channels, channel_types, n_channels) -> list[str]:
+    types = dict(zip(raw.ch_names, raw.get_channel_types()))
+    if channels is not None:
+        if n_channels is not None:
+            raise _err(path, "give channels= or n_channels=, not both")
+        chans = [channels] if isinstance(channels, str) else [str(c) for c in channels]
+        if not chans:
+            raise _err(path, "channels= is empty")
+        for c in chans:
+            if c not in types:
+                raise _err(path, f"no channel named {c!r}{_close_matches(c, raw.ch_names)} "
+                           f"(the file has {len(types)} channels: {raw.ch_names[:12]}…)")
+            if c in bads:
+                raise _err(path, f"channel {c!r} is bad ({bads[c]}); remove it from channels=")
+        dup = sorted({c for c in chans if chans.count(c) > 1})
+        if dup:
+            raise _err(path, f"channels= names {dup} more than once")
+        return chans
+    wanted = None if channel_types is None else {channel_types} if isinstance(channel_types, str) \
+        else set(channel_types)
+    pool = [c for c in raw.ch_names if c not in bads and
+            (types[c] in wanted if wanted is not None else types[c] not in ("stim", "syst"))]
+    if not pool:
+        present = sorted(set(types.values()))
+        raise _err(path, f"no channels left: channel_types={sorted(wanted) if wanted else None} matched none of "
+                   f"the {len(types) - len(bads)} good channels (types present: {present}; "
+                   f"{len(bads)} bad channels excluded)")
+    if n_channels is not None:
+        if isinstance(n_channels, bool) or int(n_channels) != n_channels or n_channels < 1:
+            raise _err(path, f"n_channels must be a positive integer, got {n_channels!r}")
+        if n_channels > len(pool):
+            raise _err(path, f"n_channels={n_channels} but only {len(pool)} good channels of the selected types")
+        pool = pool[: int(n_channels)]
+    return pool
+
+
+def _check_mark(path, value, name, duration):
+    if value is None:
+        return None
+    v = float(value)
+    if not np.isfinite(v) or not 0 <= v <= duration:
+        raise _err(path, f"{name}={value!r} s is outside the recording (0 … {duration:g} s)")
+    return v
+
+
+def read_recording(
+    path,
+    *,
+    channels: Sequence[str] | None = None,
+    channel_types: Sequence[str] | None = ("ecog", "seeg"),
+    n_channels: int | None = None,
+    onset: float | None = None,
+    offset: float | None = None,
+    sfreq: float | None = None,
+    scale: float | None = None,
+    detect_bads: bool = False,
+    keep_identifiers: bool = False,
+    preload: bool = False,
+) -> Recording:
+    """Open an intracranial recording (see the module docstring for the formats).
+
+    Parameters
+    ----------
+    path : str or Path
+        A file, or a BIDS root folder holding one iEEG recording.
+    channels : sequence of str, optional
+        Use exactly these channels, in this order (types are then not checked).
+    channel_types : sequence of str or None
+        Otherwise use the good channels of these MNE types (None: any data type).
+    n_channels : int, optional
+        Keep only the first ``n_channels`` of those.
+    onset, offset : float, optional
+        Seizure onset/offset in seconds from the first sample; override the
+        file's marks (``onset_source="user"``).
+    sfreq : float, optional
+        Sampling rate: required where the file has none (NeuroVista ``.mat``),
+        otherwise checked against the file's.
+    scale : float, optional
+        Factor from the stored values to volts for ``.mat`` (default 1e-6,
+        µV assumed) and ``.rda`` (default 1e-9, nV assumed) files.
+    detect_bads : bool
+        Also scan the selected channels (chunk by chunk) and exclude flat,
+        non-finite and extreme ones (:meth:`Recording.find_bad_channels`).
+    keep_identifiers : bool
+        Keep the header's subject/measurement identifiers in ``raw.info``.
+    preload : bool
+        Load the data into memory (the default reads slices on demand).
+
+    Returns
+    -------
+    Recording
+
+    Raises
+    ------
+    RecordingError
+        Missing or unsupported file, missing variables, wrong shapes, a
+        sampling rate that does not match, unknown channel names, or no
+        channel left; the message names the file.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise RecordingError(f"recording not found: {path}")
+    raw, fmt, bads, f_on, f_off, source, sidecars, path = _load(path, sfreq=sfreq, scale=scale, preload=preload)
+    if not keep_identifiers:
+        _anonymize(raw)
+    duration = raw.n_times / raw.info["sfreq"]
+    inside = [t if t is not None and 0 <= t <= duration else None for t in (f_on, f_off)]
+    if inside != [f_on, f_off]:
+        logger.warning("%s: seizure marks outside the recording are ignored", path.name)
+        f_on, f_off = inside
+        source = source if f_on is not None or f_off is not None else None
+    if onset is not None or offset is not None:  # the user's marks replace the file's
+        f_on = _check_mark(path, onset, "onset", duration)
+        f_off = _check_mark(path, offset, "offset", duration)
+        source = "user"
+    if f_on is not None and f_off is not None and f_off <= f_on:
+        raise _err(path, f"seizure offset {f_off:g} s is not after the onset {f_on:g} s")
+    chans = _select_channels(path, raw, bads, channels, channel_types, n_channels)
+    rec = Recording(raw, str(path), fmt, raw.info["sfreq"], tuple(chans), bads, f_on, f_off, source,
+                    sidecars=sidecars)
+    if detect_bads:
+        found = rec.find_bad_channels()
+        if found:
+            if channels is not None:
+                raise _err(path, f"requested channels are bad: {found}")
+            rec = rec.exclude(found)
+    return rec

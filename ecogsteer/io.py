@@ -123,6 +123,7 @@ class Recording:
     sidecars: tuple = ()
     n_samples: int = field(init=False)
     duration: float = field(init=False)
+    _picks: tuple = field(init=False, repr=False)
 
     def __post_init__(self):
         raw = self.raw
@@ -147,6 +148,8 @@ class Recording:
         object.__setattr__(self, "sidecars", tuple(self.sidecars))
         object.__setattr__(self, "n_samples", int(raw.n_times))
         object.__setattr__(self, "duration", float(raw.n_times / self.sfreq))
+        # integer picks: a channel may be named like an MNE channel type
+        object.__setattr__(self, "_picks", tuple(raw.ch_names.index(c) for c in chans))
 
     @property
     def name(self) -> str:
@@ -183,7 +186,7 @@ class Recording:
             Time-first, in volts (or the unit scale documented for the format).
         """
         start, stop = self._check_slice(start, stop)
-        data = self.raw.get_data(picks=list(self.channels), start=start, stop=stop, verbose="error")
+        data = self.raw.get_data(picks=list(self._picks), start=start, stop=stop, verbose="error")
         return np.ascontiguousarray(data.T, dtype=np.float64)
 
     def exclude(self, bad_channels: dict) -> "Recording":
@@ -339,14 +342,14 @@ def _seizure_marks(onsets, durations, descriptions) -> tuple[float | None, float
     on, off = [], []
     for t, d, desc in zip(onsets, durations, descriptions):
         s = str(desc).lower()
-        t, d = float(t), float(d) if np.isfinite(float(d)) else 0.0
+        t, d = float(t), float(d)
         if "offset" in s:
             off.append(t)
         elif "onset" in s:
             on.append(t)
         elif re.search(r"seizure|\bsz\b", s):
             on.append(t)
-            if d > 0:
+            if np.isfinite(d) and d > 0:
                 off.append(t + d)
     onset = min(on) if on else None
     later = [t for t in off if onset is None or t > onset]
@@ -354,6 +357,8 @@ def _seizure_marks(onsets, durations, descriptions) -> tuple[float | None, float
 
 
 def _marks_from_events_tsv(tsv: Path):
+    import pandas as pd
+
     df = _read_tsv(tsv)
     if "onset" not in df.columns:
         raise _err(tsv, f"has no 'onset' column (columns: {list(df.columns)})")
@@ -361,11 +366,15 @@ def _marks_from_events_tsv(tsv: Path):
         " ".join(str(r.get(c, "")) for c in ("trial_type", "value") if str(r.get(c, "")).lower() != "n/a")
         for r in df.to_dict("records")
     ]
-    num = lambda col: [float(v) if v not in ("", "n/a") else 0.0 for v in df[col]] if col in df else [0.0] * len(df)
     try:
-        return _seizure_marks(num("onset"), num("duration"), desc)
+        onsets = pd.to_numeric(df["onset"]).to_numpy(float)
+        durations = (
+            pd.to_numeric(df["duration"].replace({"n/a": "0", "": "0"})).to_numpy(float)
+            if "duration" in df.columns else np.zeros(len(df))
+        )
     except ValueError:
         raise _err(tsv, "has non-numeric onset/duration values") from None
+    return _seizure_marks(onsets, durations, desc)
 
 
 def _marks_from_annotations(raw):

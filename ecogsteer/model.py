@@ -419,8 +419,9 @@ def stability_long_memory(alpha, A, n_points: int = 4096, margin: float = 1e-9) 
     and zero-free near ``z = ∞`` (``g(∞) = 1``) and continuous up to the unit
     circle, so the number of zeros outside the unit disk is minus the winding
     number of ``g`` along ``|z| = 1`` (argument principle).  The phase is
-    tracked on a grid refined near the branch point ``z = 1`` until every
-    step changes the phase by less than 0.5 rad.  For α = 0 this counts the
+    tracked on a grid dense near the branch point ``z = 1``, bisecting every
+    interval where it moves by more than 0.5 rad; a zero on (or a phase not
+    resolved near) the circle is reported as not stable.  For α = 0 this counts the
     eigenvalues of ``A`` outside the unit disk.
 
     Returns
@@ -434,24 +435,40 @@ def stability_long_memory(alpha, A, n_points: int = 4096, margin: float = 1e-9) 
     A = as_matrix(A, "A", (n, n))
     if n == 0:
         return StabilityReport("long_memory_argument_principle", True, 0.0, "empty network")
-    m = int(n_points)
-    for _ in range(8):
-        t = np.linspace(-1.0, 1.0, 2 * m + 1)
-        theta = np.pi * np.sign(t) * np.abs(t) ** 3  # dense near the branch point z = 1
-        z = np.exp(1j * theta)
-        zinv = 1.0 / z
-        d = (1.0 - zinv)[:, None] ** a[None, :]
-        M = d[:, :, None] * np.eye(n)[None] - A[None] * zinv[:, None, None]
-        sign, logabs = np.linalg.slogdet(M)
-        phase = np.unwrap(np.angle(sign))
-        steps = np.abs(np.diff(phase))
-        if steps.max() < 0.5:
+    eye = np.eye(n)
+
+    def g(theta):  # sign and log|.| of det(diag((1 − z⁻¹)^α) − A/z) on z = e^{iθ}, chunked
+        sign = np.empty(theta.size, complex)
+        logabs = np.empty(theta.size)
+        for c in range(0, theta.size, 4096):
+            zinv = np.exp(-1j * theta[c : c + 4096])
+            d = (1.0 - zinv)[:, None] ** a[None, :]
+            sign[c : c + 4096], logabs[c : c + 4096] = np.linalg.slogdet(
+                d[:, :, None] * eye[None] - A[None] * zinv[:, None, None])
+        return sign, logabs
+
+    t = np.linspace(-1.0, 1.0, 2 * int(n_points) + 1)
+    theta = np.pi * np.sign(t) * np.abs(t) ** 3  # dense near the branch point z = 1
+    sign, logabs = g(theta)
+    resolved = False
+    for _ in range(40):  # refine only the intervals where the phase moves too fast
+        steps = np.angle(sign[1:] * np.conj(sign[:-1]))
+        bad = np.flatnonzero(np.abs(steps) > 0.5)
+        if bad.size == 0:
+            resolved = True
             break
-        m *= 4
+        if theta.size + bad.size > 400_000:
+            break
+        mid = 0.5 * (theta[bad] + theta[bad + 1])
+        sm, lm = g(mid)
+        theta = np.insert(theta, bad + 1, mid)
+        sign = np.insert(sign, bad + 1, sm)
+        logabs = np.insert(logabs, bad + 1, lm)
+    phase = np.concatenate([[0.0], np.cumsum(np.angle(sign[1:] * np.conj(sign[:-1])))])
     winding = (phase[-1] - phase[0]) / (2 * np.pi)
     n_unstable = int(round(-winding))
     min_abs = float(np.exp(logabs.min()))
-    marginal = min_abs < margin
+    marginal = min_abs < margin or not resolved
     stable = n_unstable == 0 and not marginal
     return StabilityReport(
         test="long_memory_argument_principle",
@@ -460,5 +477,6 @@ def stability_long_memory(alpha, A, n_points: int = 4096, margin: float = 1e-9) 
         description="Exact long-memory test: zeros of det(diag(z(1-z^-1)^alpha) - A) with |z| >= 1, "
                     "counted by the argument principle on the unit circle",
         details={"unstable_zeros": n_unstable, "winding_number": float(winding),
-                 "min_abs_on_circle": min_abs, "zero_on_circle": bool(marginal)},
+                 "min_abs_on_circle": min_abs, "zero_on_circle": bool(min_abs < margin),
+                 "phase_resolved": bool(resolved), "n_points": int(theta.size)},
     )

@@ -4,7 +4,7 @@ Every function takes data time-first, ``x`` of shape ``(samples, channels)``,
 and returns a new array; nothing is changed in place.  The MNE filters, which
 work channels-first, are called on the transpose.
 
-The default pipeline is the one of Reed et al. (the paper's Sec. IV): no
+The default pipeline is the Reed-style one (Reed et al. 2022/2023): no
 filtering, only each window's mean is removed (:func:`demean`), after the
 channels that are flat, non-finite or of extreme amplitude have been dropped
 (:func:`detect_bad_channels`).  Filters (:func:`notch`, :func:`bandpass`), the
@@ -511,10 +511,11 @@ class Preprocessing:
     def context_samples(self, sfreq) -> int:
         """Samples of context the filters need on each side of a segment.
 
-        Half the length of the longest zero-phase FIR (notch, band-pass, or
-        the resampling anti-aliasing filter); 0 when nothing is filtered.  A
-        window filtered with this margin on both sides equals the same
-        stretch of the filtered continuous signal.
+        The sum of the half-lengths of the zero-phase FIRs applied one after
+        the other (notch, band-pass, the resampling anti-aliasing filter): the
+        support of the cascade.  0 when nothing is filtered.  A window
+        filtered with this margin on both sides equals the same stretch of the
+        filtered continuous signal.
         """
         import mne
 
@@ -526,13 +527,13 @@ class Preprocessing:
             h = mne.filter.create_filter(
                 None, fs, list(f + w / 2 + tb), list(f - w / 2 - tb), "auto", tb, tb, verbose="error", **_FIR
             )
-            half = max(half, len(h) // 2)
+            half += len(h) // 2
         if self.l_freq is not None or self.h_freq is not None:
             _bandpass_params(fs, self.l_freq, self.h_freq)
             h = mne.filter.create_filter(None, fs, self.l_freq, self.h_freq, verbose="error", **_FIR)
-            half = max(half, len(h) // 2)
+            half += len(h) // 2
         if self.resample_to is not None:
-            half = max(half, _resample_half_length(*resample_ratio(fs, self.resample_to)))
+            half += _resample_half_length(*resample_ratio(fs, self.resample_to))
         return half
 
     def transform(self, x, sfreq) -> tuple[np.ndarray, float, list[dict]]:

@@ -1,8 +1,8 @@
 """Sliding windows over a recording, read one at a time.
 
-A model is fitted per window (the paper's Sec. IV, after Reed et al.): the
-window of ``K`` samples starting at sample ``s`` is ``x[s], …, x[s+K-1]``,
-with either zero history before it (Reed et al.: the fractional differences of
+A model is fitted per window (as in Reed et al. 2022/2023, whose HUP64
+models the paper steers in Sec. IV-C): the window of ``K`` samples starting
+at sample ``s`` is ``x[s], …, x[s+K-1]``, with either zero history before it (Reed et al.: the fractional differences of
 Eq. (2) start at the window's first sample, ``history=0``) or the ``H``
 preceding samples ``x[s-H], …, x[s-1]`` kept as memory (``history>0``).
 
@@ -161,7 +161,7 @@ class _ArraySource:
     def exclude(self, bads):
         keep = [i for i, c in enumerate(self.channels) if c not in bads]
         if not keep:
-            raise ValueError(f"array: no channels left after excluding bad channels {dict(bads)}")
+            raise ValueError(f"no channels left after excluding bad channels {dict(bads)}")
         return _ArraySource(self._x[:, keep], self.sfreq, [self.channels[i] for i in keep])
 
 

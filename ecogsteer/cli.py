@@ -41,7 +41,7 @@ def _cmd_estimate(args) -> int:
 
 
 def _cmd_run(args) -> int:
-    from .pipeline import run_from_args
+    from .runner import run_from_args
 
     return run_from_args(args)
 
@@ -72,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("pipeline", help="pipeline file, e.g. pipelines/demo.toml")
     r.add_argument("--out", required=True, help="output folder")
     try:
-        from .pipeline import add_run_arguments
+        from .runner import add_run_arguments
     except ImportError:
         add_run_arguments = None
     if add_run_arguments is not None:

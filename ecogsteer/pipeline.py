@@ -1,0 +1,451 @@
+"""Pipelines: ``ecogsteer run PIPELINE.toml --out DIR`` runs every stage.
+
+Stages: load → preprocess → window → estimate → select pre-ictal/ictal →
+steer → verify → log (Rerun) → report.  A pipeline file is TOML; every table
+is optional and has defaults::
+
+    name = "demo"
+    description = "..."
+
+    [[recordings]]             # one table per recording (a cohort lists many)
+    path = "data/sub-01_ieeg.edf"   # relative to the pipeline file
+    channels = ["G1", "G2"]    # or n_channels = 6; default: all ECoG/SEEG channels
+    onset = 300.0              # seconds; default: from annotations / BIDS events
+    offset = 368.0
+    sfreq = 400.0              # required for .mat files without Fs
+    t_min = 0.0                # analyse only [t_min, t_max]
+    t_max = 400.0
+
+    [simulate]                 # instead of recordings: ECoG-like signals from models
+    models = "hup64"           # the paper's pre-ictal and ictal HUP64 models (stabilised)
+    pre_seconds = 60.0
+    ictal_seconds = 60.0
+    sfreq = 512.0
+    seed = 0
+
+    [preprocess]               # default: Reed-style, only each window's mean removed
+    notch = [60.0, 120.0]
+    l_freq = 1.0
+    h_freq = 200.0
+    car = false
+    resample = 256.0
+    detect_bads = true
+
+    [windows]
+    length = 1.0               # seconds
+    step = 1.0                 # seconds (< length: overlapping windows)
+    history = 0.0              # seconds of preceding samples used as memory
+
+    [estimate]
+    estimator = "profile"      # or "wavelet" (Reed/Gupta)
+    memory = 20                # lags; default: all samples (profile), 20 (wavelet); or "full"
+    alpha_max = 1.5
+    unknown_inputs = false
+    ci = true
+
+    [select]                   # pre-ictal / ictal models around the onset
+    pre = -12.0                # the paper: 12 s before and 48 s after the onset
+    ictal = 48.0
+    # pre_range = [-60.0, -10.0]   # or aggregate (median) over ranges
+    # ictal_range = [10.0, 50.0]
+
+    [[steer]]                  # one table per steering problem
+    name = "pre_to_ictal"
+    source = "selected"        # "selected" | "paper:toy" | "paper:hup64" | "topology:<kind>" | "inline"
+    reverse = false            # steer ictal -> pre-ictal instead
+    horizon = 100
+    memory = "full"
+    method = "min-energy"      # or "qp" with [steer.constraints]
+    x0 = "pre"                 # "pre"/"ictal": last sample of that window (µV); "zeros"; or a list
+    xd = "ictal"
+    # [steer.network], [steer.target], [steer.state] for source = "inline" (problem-file keys)
+
+    [scenarios]                # the paper's Fig. "test1" step responses
+    horizon = 100
+    switch = 15
+
+    [output]
+    rerun = "save"             # save | spawn | connect | off (the CLI's --rerun wins)
+    report = true
+    pdf = false
+
+    [cohort]
+    parallel = "serial"        # or "dask" (LocalCluster, or --scheduler ADDRESS)
+    workers = 2
+    chunk_windows = 32
+
+Errors name the bad key and the file.
+"""
+
+from __future__ import annotations
+
+import logging
+import tomllib
+from dataclasses import dataclass, field, fields
+from pathlib import Path
+
+log = logging.getLogger("ecogsteer.pipeline")
+
+__all__ = ["PipelineError", "Pipeline", "load_pipeline"]
+
+
+class PipelineError(ValueError):
+    """Invalid pipeline file; the message names the key and the file."""
+
+
+# --------------------------------------------------------------------------- schema
+
+def _check_type(where, key, value, types, what):
+    if isinstance(value, bool) and bool not in types:
+        raise PipelineError(f"{where}: {key} must be {what}, got {value!r}")
+    if not isinstance(value, types):
+        raise PipelineError(f"{where}: {key} must be {what}, got {value!r}")
+    return value
+
+
+def _num(where, key, value, *, positive=False, nonneg=False, optional=False):
+    if value is None and optional:
+        return None
+    _check_type(where, key, value, (int, float), "a number")
+    v = float(value)
+    if v != v or v in (float("inf"), float("-inf")):
+        raise PipelineError(f"{where}: {key} must be finite, got {value!r}")
+    if positive and v <= 0:
+        raise PipelineError(f"{where}: {key} must be > 0, got {value!r}")
+    if nonneg and v < 0:
+        raise PipelineError(f"{where}: {key} must be >= 0, got {value!r}")
+    return v
+
+
+def _table(where, cls, d, **extra):
+    """Build a frozen dataclass from a TOML table, rejecting unknown keys."""
+    if d is None:
+        d = {}
+    if not isinstance(d, dict):
+        raise PipelineError(f"{where} must be a table")
+    names = {f.name for f in fields(cls)} - set(extra)
+    unknown = sorted(set(d) - names)
+    if unknown:
+        raise PipelineError(f"{where}: unknown key(s) {', '.join(unknown)} (allowed: {', '.join(sorted(names))})")
+    return cls(**d, **extra, _where=where) if "_where" in {f.name for f in fields(cls)} else cls(**d, **extra)
+
+
+@dataclass(frozen=True)
+class RecordingSpec:
+    path: str
+    name: str | None = None
+    channels: list | None = None
+    n_channels: int | None = None
+    onset: float | None = None
+    offset: float | None = None
+    sfreq: float | None = None
+    t_min: float | None = None
+    t_max: float | None = None
+    _where: str = field(default="[[recordings]]", repr=False)
+
+    def __post_init__(self):
+        w = self._where
+        _check_type(w, "path", self.path, (str,), "a string")
+        if self.channels is not None:
+            _check_type(w, "channels", self.channels, (list,), "a list of channel names")
+            for c in self.channels:
+                _check_type(w, "channels", c, (str,), "a list of channel names")
+        if self.n_channels is not None:
+            _check_type(w, "n_channels", self.n_channels, (int,), "a positive integer")
+            if self.n_channels < 1:
+                raise PipelineError(f"{w}: n_channels must be >= 1")
+        for k in ("onset", "offset", "t_min", "t_max"):
+            object.__setattr__(self, k, _num(w, k, getattr(self, k), optional=True))
+        object.__setattr__(self, "sfreq", _num(w, "sfreq", self.sfreq, positive=True, optional=True))
+
+
+@dataclass(frozen=True)
+class SimulateSpec:
+    models: str = "hup64"
+    pre_seconds: float = 60.0
+    ictal_seconds: float = 60.0
+    sfreq: float = 512.0
+    noise: float = 1.0
+    seed: int = 0
+    _where: str = field(default="[simulate]", repr=False)
+
+    def __post_init__(self):
+        w = self._where
+        if self.models != "hup64":
+            raise PipelineError(f'{w}: models must be "hup64", got {self.models!r}')
+        for k in ("pre_seconds", "ictal_seconds", "sfreq", "noise"):
+            object.__setattr__(self, k, _num(w, k, getattr(self, k), positive=True))
+        _check_type(w, "seed", self.seed, (int,), "an integer")
+
+
+@dataclass(frozen=True)
+class PreprocessSpec:
+    notch: list | None = None
+    l_freq: float | None = None
+    h_freq: float | None = None
+    car: bool = False
+    resample: float | None = None
+    detect_bads: bool = True
+    demean: bool = True
+    _where: str = field(default="[preprocess]", repr=False)
+
+    def __post_init__(self):
+        w = self._where
+        if self.notch is not None:
+            _check_type(w, "notch", self.notch, (list,), "a list of frequencies")
+            object.__setattr__(self, "notch", [_num(w, "notch", f, positive=True) for f in self.notch])
+        for k in ("l_freq", "h_freq", "resample"):
+            object.__setattr__(self, k, _num(w, k, getattr(self, k), positive=True, optional=True))
+        for k in ("car", "detect_bads", "demean"):
+            _check_type(w, k, getattr(self, k), (bool,), "true or false")
+
+
+@dataclass(frozen=True)
+class WindowSpec:
+    length: float = 1.0
+    step: float | None = None
+    history: float = 0.0
+    _where: str = field(default="[windows]", repr=False)
+
+    def __post_init__(self):
+        w = self._where
+        object.__setattr__(self, "length", _num(w, "length", self.length, positive=True))
+        object.__setattr__(self, "step", _num(w, "step", self.step, positive=True, optional=True))
+        object.__setattr__(self, "history", _num(w, "history", self.history, nonneg=True))
+
+
+def _memory(where, value):
+    if value == "full" or value is None:
+        return None
+    if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+        raise PipelineError(f'{where}: memory must be "full" or a non-negative integer, got {value!r}')
+    return value
+
+
+@dataclass(frozen=True)
+class EstimateSpec:
+    estimator: str = "profile"
+    memory: object = None
+    alpha_max: float = 1.5
+    unknown_inputs: bool = False
+    ci: bool = True
+    _where: str = field(default="[estimate]", repr=False)
+
+    def __post_init__(self):
+        w = self._where
+        if self.estimator not in ("profile", "wavelet"):
+            raise PipelineError(f'{w}: estimator must be "profile" or "wavelet", got {self.estimator!r}')
+        if self.memory is not None and self.memory != "full":  # None: the estimator's default
+            _memory(w, self.memory)
+        object.__setattr__(self, "alpha_max", _num(w, "alpha_max", self.alpha_max, positive=True))
+        for k in ("unknown_inputs", "ci"):
+            _check_type(w, k, getattr(self, k), (bool,), "true or false")
+
+
+@dataclass(frozen=True)
+class SelectSpec:
+    pre: float = -12.0
+    ictal: float = 48.0
+    pre_range: list | None = None
+    ictal_range: list | None = None
+    _where: str = field(default="[select]", repr=False)
+
+    def __post_init__(self):
+        w = self._where
+        object.__setattr__(self, "pre", _num(w, "pre", self.pre))
+        object.__setattr__(self, "ictal", _num(w, "ictal", self.ictal))
+        for k in ("pre_range", "ictal_range"):
+            v = getattr(self, k)
+            if v is not None:
+                _check_type(w, k, v, (list,), "a list [start, stop] in seconds from the onset")
+                if len(v) != 2:
+                    raise PipelineError(f"{w}: {k} must be [start, stop], got {v!r}")
+                a, b = (_num(w, k, x) for x in v)
+                if not a < b:
+                    raise PipelineError(f"{w}: {k} must have start < stop, got {v!r}")
+                object.__setattr__(self, k, [a, b])
+
+
+_STEER_SOURCES = ("selected", "paper:toy", "paper:hup64", "inline")
+
+
+@dataclass(frozen=True)
+class SteerSpec:
+    name: str = "steering"
+    source: str = "selected"
+    reverse: bool = False
+    horizon: int | None = None
+    memory: object = "full"
+    method: str = "min-energy"
+    x0: object = None
+    xd: object = None
+    seed: int = 0
+    n: int = 15
+    constraints: dict | None = None
+    network: dict | None = None
+    target: dict | None = None
+    state: dict | None = None
+    _where: str = field(default="[[steer]]", repr=False)
+
+    def __post_init__(self):
+        w = self._where
+        _check_type(w, "name", self.name, (str,), "a string")
+        if not self.name or "/" in self.name or self.name.startswith("."):
+            raise PipelineError(f"{w}: name must be a plain folder name, got {self.name!r}")
+        ok = self.source in _STEER_SOURCES or (self.source.startswith("topology:"))
+        if not ok:
+            raise PipelineError(f"{w}: source must be one of {', '.join(_STEER_SOURCES)} or "
+                                f"topology:<erdos_renyi|barabasi_albert|watts_strogatz>, got {self.source!r}")
+        if self.source.startswith("topology:"):
+            from .topologies import KINDS
+            if self.source.split(":", 1)[1] not in KINDS:
+                raise PipelineError(f"{w}: unknown topology in source {self.source!r} (use {', '.join(KINDS)})")
+        if self.horizon is not None:
+            _check_type(w, "horizon", self.horizon, (int,), "a positive integer")
+            if self.horizon < 1:
+                raise PipelineError(f"{w}: horizon must be >= 1")
+        object.__setattr__(self, "memory", _memory(w, self.memory))
+        if self.method not in ("min-energy", "qp"):
+            raise PipelineError(f'{w}: method must be "min-energy" or "qp", got {self.method!r}')
+        if self.source == "inline" and not (self.network and self.target and self.state):
+            raise PipelineError(f"{w}: source = \"inline\" needs [steer.network], [steer.target] and [steer.state]")
+
+
+@dataclass(frozen=True)
+class ScenarioSpec:
+    horizon: int = 100
+    switch: int = 15
+    _where: str = field(default="[scenarios]", repr=False)
+
+    def __post_init__(self):
+        for k in ("horizon", "switch"):
+            _check_type(self._where, k, getattr(self, k), (int,), "a positive integer")
+        if not 0 < self.switch < self.horizon:
+            raise PipelineError(f"{self._where}: switch must lie in (0, horizon)")
+
+
+@dataclass(frozen=True)
+class OutputSpec:
+    rerun: str = "save"
+    rerun_url: str | None = None
+    report: bool = True
+    pdf: bool = False
+    keep_identifiers: bool = False
+    _where: str = field(default="[output]", repr=False)
+
+    def __post_init__(self):
+        if self.rerun not in ("save", "spawn", "connect", "off"):
+            raise PipelineError(f'{self._where}: rerun must be save, spawn, connect or off, got {self.rerun!r}')
+        for k in ("report", "pdf", "keep_identifiers"):
+            _check_type(self._where, k, getattr(self, k), (bool,), "true or false")
+
+
+@dataclass(frozen=True)
+class CohortSpec:
+    parallel: str = "serial"
+    workers: int = 2
+    chunk_windows: int = 32
+    scheduler: str | None = None
+    _where: str = field(default="[cohort]", repr=False)
+
+    def __post_init__(self):
+        if self.parallel not in ("serial", "dask"):
+            raise PipelineError(f'{self._where}: parallel must be "serial" or "dask", got {self.parallel!r}')
+        for k in ("workers", "chunk_windows"):
+            v = getattr(self, k)
+            _check_type(self._where, k, v, (int,), "a positive integer")
+            if v < 1:
+                raise PipelineError(f"{self._where}: {k} must be >= 1")
+
+
+@dataclass(frozen=True)
+class Pipeline:
+    """A validated pipeline file."""
+
+    name: str
+    path: Path
+    description: str = ""
+    recordings: tuple = ()
+    simulate: SimulateSpec | None = None
+    preprocess: PreprocessSpec = field(default_factory=PreprocessSpec)
+    windows: WindowSpec = field(default_factory=WindowSpec)
+    estimate: EstimateSpec = field(default_factory=EstimateSpec)
+    select: SelectSpec = field(default_factory=SelectSpec)
+    steer: tuple = ()
+    scenarios: ScenarioSpec | None = None
+    output: OutputSpec = field(default_factory=OutputSpec)
+    cohort: CohortSpec = field(default_factory=CohortSpec)
+
+    @property
+    def has_data(self) -> bool:
+        return bool(self.recordings) or self.simulate is not None
+
+    def resolve(self, p: str) -> Path:
+        """A path in the pipeline file, relative to the file's folder."""
+        q = Path(p).expanduser()
+        return q if q.is_absolute() else (self.path.parent / q)
+
+
+_TOP = {"name", "description", "recordings", "simulate", "preprocess", "windows", "estimate", "select",
+        "steer", "scenarios", "output", "cohort"}
+
+
+def pipeline_from_dict(d: dict, path: Path) -> Pipeline:
+    """Validate the dictionary form of a pipeline file."""
+    where = str(path)
+    unknown = sorted(set(d) - _TOP)
+    if unknown:
+        raise PipelineError(f"{where}: unknown key(s) {', '.join(unknown)} (allowed: {', '.join(sorted(_TOP))})")
+    try:
+        name = d.get("name", path.stem)
+        _check_type(where, "name", name, (str,), "a string")
+        recs = d.get("recordings", [])
+        if isinstance(recs, dict):
+            recs = [recs]
+        if not isinstance(recs, list):
+            raise PipelineError(f"{where}: recordings must be an array of tables [[recordings]]")
+        recordings = tuple(_table(f"{where} [[recordings]] #{i + 1}", RecordingSpec, r) for i, r in enumerate(recs))
+        if recordings and "simulate" in d:
+            raise PipelineError(f"{where}: give either [[recordings]] or [simulate], not both")
+        steer = d.get("steer", [])
+        if isinstance(steer, dict):
+            steer = [steer]
+        if not isinstance(steer, list):
+            raise PipelineError(f"{where}: steer must be an array of tables [[steer]]")
+        steers = tuple(_table(f"{where} [[steer]] #{i + 1}", SteerSpec, s) for i, s in enumerate(steer))
+        names = [s.name for s in steers]
+        if len(set(names)) != len(names):
+            raise PipelineError(f"{where}: [[steer]] names must be unique, got {names}")
+        p = Pipeline(
+            name=name, path=path, description=str(d.get("description", "")),
+            recordings=recordings,
+            simulate=_table(f"{where} [simulate]", SimulateSpec, d["simulate"]) if "simulate" in d else None,
+            preprocess=_table(f"{where} [preprocess]", PreprocessSpec, d.get("preprocess")),
+            windows=_table(f"{where} [windows]", WindowSpec, d.get("windows")),
+            estimate=_table(f"{where} [estimate]", EstimateSpec, d.get("estimate")),
+            select=_table(f"{where} [select]", SelectSpec, d.get("select")),
+            steer=steers,
+            scenarios=_table(f"{where} [scenarios]", ScenarioSpec, d["scenarios"]) if "scenarios" in d else None,
+            output=_table(f"{where} [output]", OutputSpec, d.get("output")),
+            cohort=_table(f"{where} [cohort]", CohortSpec, d.get("cohort")),
+        )
+    except TypeError as exc:  # wrong value types deep inside a table
+        raise PipelineError(f"{where}: {exc}") from None
+    if any(s.source == "selected" for s in p.steer) and not p.has_data:
+        raise PipelineError(f"{where}: [[steer]] source = \"selected\" needs [[recordings]] or [simulate]")
+    for r in p.recordings:
+        if not p.resolve(r.path).exists():
+            raise PipelineError(f"{where}: recording not found: {r.path} (resolved to {p.resolve(r.path)})")
+    return p
+
+
+def load_pipeline(path) -> Pipeline:
+    """Read and validate a pipeline TOML file."""
+    path = Path(path)
+    if not path.is_file():
+        raise PipelineError(f"pipeline file not found: {path}")
+    try:
+        d = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise PipelineError(f"{path}: malformed TOML: {exc}") from None
+    return pipeline_from_dict(d, path)

@@ -172,7 +172,7 @@ def steer(problem: SteeringProblem) -> SteeringResult:
         messages.append(f"Parameters and state both reached (final error {final_error:.3g}).")
     messages += feas.messages()
     if alpha_unsteered:
-        messages.append(f"Along the trajectory, Theorem 2 (ii) fails on channel(s) "
+        messages.append(f"Along the trajectory, Theorem 2 (ii) fails on channel index "
                         f"{', '.join(map(str, alpha_unsteered))}: max residual "
                         f"{float(resid2.max()):.3g}.")
     if J is not None:

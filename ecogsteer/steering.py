@@ -131,12 +131,13 @@ class Feasibility:
         return self.theorem2_full_rank or not self.alpha_unsteered
 
     def messages(self) -> list[str]:
+        """Plain-language diagnosis; channels are given by 0-based index, as in ``summary.json``."""
         out = []
         if self.theorem1_holds:
             out.append("Theorem 1 holds: A - A_d lies in Im(B), so K realises A_d exactly.")
         else:
             ch = ", ".join(str(i) for i in self.theorem1_channels)
-            out.append(f"Theorem 1 fails: rows {ch} of A - A_d are not in Im(B) "
+            out.append(f"Theorem 1 fails: row(s) with channel index {ch} of A - A_d are not in Im(B) "
                        f"(residual ||(I-P_B)(A-A_d)||_F = {self.theorem1_residual:.3g}); "
                        f"the achieved coupling differs from A_d by up to {self.A_mismatch:.3g}.")
         if self.theorem2_full_rank:
@@ -147,7 +148,7 @@ class Feasibility:
         else:
             ch = ", ".join(str(i) for i in self.alpha_unsteered)
             out.append(f"Theorem 2 fails: rank(B) = {self.rank_B} < n = {self.n} and the memory of "
-                       f"channel(s) {ch} cannot be moved to alpha_d (not in Im(B)).")
+                       f"channel index {ch} cannot be moved to alpha_d (not in Im(B)).")
         return out
 
 

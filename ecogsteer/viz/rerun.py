@@ -365,7 +365,9 @@ def _series(rec, entity: str, index: list, values: np.ndarray, names, *, colors=
 
 def _times(t_start, name: str = "t_start") -> np.ndarray:
     t = as_array(t_start, name, ndim=1)
-    if t.size > 1 and np.any(np.diff(t) < 0):
+    if t.size == 0:
+        raise ValueError(f"{name} is empty: there are no windows to log")
+    if np.any(np.diff(t) < 0):
         raise ValueError(f"{name} must be non-decreasing")
     return t
 
@@ -575,13 +577,12 @@ def log_network(rec, entity: str, A, channels, *, threshold: float = 0.0) -> Non
     diag = np.diag(M)
     dmax = float(np.max(np.abs(diag))) if n else 0.0
     radii = 6.0 + (14.0 * np.abs(diag) / dmax if dmax > 0 else np.zeros(n))
-    rec.log(
-        entity,
+    parts = [
         rr.GraphNodes(names, labels=names, positions=positions, colors=_diverging_rgb(diag, dmax),
                       radii=radii, show_labels=True),
         rr.GraphEdges([(names[j], names[i]) for i, j in zip(tgt, src)], graph_type="directed"),
-        rr.AnyValues(weight=weights.astype(float), source=[names[j] for j in src],
-                     target=[names[i] for i in tgt]),
-        static=True,
-        strict=True,
-    )
+    ]
+    if weights.size:
+        parts.append(rr.AnyValues(weight=weights.astype(float), source=[names[j] for j in src],
+                                  target=[names[i] for i in tgt]))
+    rec.log(entity, *parts, static=True, strict=True)

@@ -1,0 +1,703 @@
+"""Self-contained clinical-style HTML report (and PDF) of an ecogsteer run.
+
+:func:`build_report` turns plain dicts — the recording summary, the
+``estimates.npz`` arrays, the pre-ictal/ictal models, and the
+``steering.npz`` / ``summary.json`` contents of each steering problem — into
+one HTML5 file: CSS inline, figures embedded as base64 PNG, no external
+resource of any kind.  The page is rendered by a Jinja2 template with
+autoescaping on, so channel names such as ``$G11`` or ``<x>`` are shown
+literally.
+
+Privacy: the report shows only what is passed in, and of the recording
+summary only the whitelisted fields in :data:`RECORDING_FIELDS` (file *name*,
+never its folder).  Header fields such as ``subject_info`` or ``meas_date``
+are ignored even when present.
+
+A PDF is printed with the system Chromium (:func:`html_to_pdf`).
+"""
+
+from __future__ import annotations
+
+import base64
+import datetime as _dt
+import os
+import shutil
+import subprocess
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+
+import numpy as np
+from jinja2 import Environment
+
+from . import __version__
+from .atomic import atomic_write_bytes, atomic_write_text
+from .model import stability_long_memory, stability_reed
+from .viz import as_array, as_names
+from .viz.figures import (PNG_SIGNATURE, figure_to_png_bytes, plot_alpha_timecourse,
+                          plot_model_heatmaps, plot_stability, plot_steering)
+
+__all__ = ["RECORDING_FIELDS", "STATUS_TEXT", "build_report", "html_to_pdf", "find_chromium"]
+
+#: The only fields of ``recording`` that are rendered.
+RECORDING_FIELDS = ("file", "format", "sfreq", "n_samples", "duration", "channels", "bad_channels",
+                    "preprocessing", "onset", "offset", "onset_source")
+
+#: Plain-words headline of each steering ``status`` (contracts.md).
+STATUS_TEXT = {
+    "ok": "Target reached: both the network parameters and the state were steered.",
+    "parameters_unreachable": "The target state is reached, but the target network parameters "
+                              "(α_d, A_d) cannot be realised exactly with this input matrix B.",
+    "state_unreachable": "The target state cannot be reached within the horizon.",
+    "qp_infeasible": "The input and state bounds admit no solution.",
+}
+_STATUS_LEVEL = {"ok": "ok", "parameters_unreachable": "warn", "state_unreachable": "bad",
+                 "qp_infeasible": "bad"}
+
+_TESTS = {
+    "reed_one_step": (
+        "Reed-style one-step test (approximation)",
+        "Spectral radius ρ of A + diag(α). This is the lag-1 approximation of the model: it "
+        "ignores the long memory and is not a stability test of the fractional model."),
+    "long_memory_argument_principle": (
+        "Long-memory test (exact)",
+        "Number of zeros of det(diag(z(1 − z⁻¹)^α) − A) with |z| ≥ 1, counted by the argument "
+        "principle on the unit circle. Zero unstable zeros means the full long-memory model is "
+        "asymptotically stable."),
+}
+
+_MODEL_LABELS = {"pre": "pre-ictal", "ictal": "ictal", "post": "post-ictal"}
+_STEERING_ARRAYS = ("u", "u_tilde", "x", "K", "alpha", "A", "B", "alpha_d", "A_d", "x0", "xd")
+_SUMMARY_ROWS = (
+    ("method", "design method"),
+    ("horizon", "horizon T (steps)"),
+    ("memory", "memory kept by the controller"),
+    ("parameters_feasible", "parameters (α_d, A_d) realised exactly (Theorems 1–2)"),
+    ("state_reachable", "x_d reachable in T steps on the achieved loop"),
+    ("reachability_rank", "rank of the reachability Gramian"),
+    ("final_error", "final error ‖x[T] − x_d‖₂ (full-memory simulation)"),
+    ("final_error_bound", "guaranteed bound on the final error (finite memory)"),
+    ("energy_u", "energy of the applied input Σ‖u[k]‖²"),
+    ("energy_u_tilde", "energy of the target-network input Σ‖ũ[k]‖²"),
+    ("peak_u", "peak applied input max|u|"),
+    ("peak_u_tilde", "peak target-network input max|ũ|"),
+    ("A_mismatch", "remaining coupling mismatch max|A_eff − A_d|"),
+)
+
+
+# --------------------------------------------------------------------------- formatting
+def _fmt(v) -> str:
+    """A short human-readable rendering of a scalar, list or dict."""
+    if v is None:
+        return "—"
+    if isinstance(v, (bool, np.bool_)):
+        return "yes" if v else "no"
+    if isinstance(v, (int, np.integer)):
+        return str(int(v))
+    if isinstance(v, (float, np.floating)):
+        v = float(v)
+        return f"{v:.4g}" if np.isfinite(v) else str(v)
+    if isinstance(v, Mapping):
+        return ", ".join(f"{k}={_fmt(x)}" for k, x in v.items())
+    if isinstance(v, (list, tuple, np.ndarray)):
+        return ", ".join(_fmt(x) for x in v) if len(v) else "none"
+    return str(v)
+
+
+def _png(item, what: str) -> str:
+    """Base64 of a PNG given as a matplotlib Figure or as PNG bytes."""
+    if isinstance(item, (bytes, bytearray, memoryview)):
+        data = bytes(item)
+        if not data.startswith(PNG_SIGNATURE):
+            raise ValueError(f"figure {what!r}: bytes are not a PNG image")
+    elif hasattr(item, "savefig"):
+        data = figure_to_png_bytes(item)
+    else:
+        raise ValueError(f"figure {what!r} must be a matplotlib Figure or PNG bytes, got {type(item).__name__}")
+    return base64.b64encode(data).decode("ascii")
+
+
+def _figure(fig, caption: str) -> dict:
+    return {"caption": caption, "data": _png(fig, caption)}
+
+
+def _get(d: Mapping, key: str, where: str):
+    if key not in d:
+        raise ValueError(f"{where} is missing the key {key!r}")
+    return d[key]
+
+
+def _time(v) -> str:
+    if v is None:
+        return "—"
+    a = np.atleast_1d(np.asarray(v, dtype=float))
+    return " – ".join(f"{x:.3f} s" for x in a)
+
+
+# --------------------------------------------------------------------------- sections
+def _recording_section(rec: Mapping) -> dict:
+    if not isinstance(rec, Mapping):
+        raise ValueError("recording must be a dict")
+    safe = {k: rec[k] for k in RECORDING_FIELDS if k in rec}
+    rows = []
+    if "file" in safe:
+        rows.append(("file", Path(str(safe["file"])).name))
+    for key, label in (("format", "format"), ("sfreq", "sampling rate (Hz)"),
+                       ("n_samples", "samples"), ("duration", "duration (s)")):
+        if key in safe:
+            rows.append((label, _fmt(safe[key])))
+    channels = as_names(safe["channels"], what="recording['channels']") if "channels" in safe else []
+    if channels:
+        rows.append(("channels analysed", f"{len(channels)}: {', '.join(channels)}"))
+    for key, label in (("onset", "seizure onset"), ("offset", "seizure offset")):
+        if key in safe:
+            rows.append((label, _time(safe[key])))
+    if "onset_source" in safe:
+        rows.append(("source of onset/offset", _fmt(safe["onset_source"])))
+    bad = safe.get("bad_channels") or {}
+    if isinstance(bad, Mapping):
+        bad_rows = [(str(k), _fmt(v)) for k, v in bad.items()]
+    else:
+        bad_rows = []
+        for b in bad:
+            if isinstance(b, Mapping):
+                bad_rows.append((str(_get(b, "name", "recording['bad_channels'] entry")), _fmt(b.get("reason"))))
+            else:
+                bad_rows.append((str(b), "—"))
+    steps = []
+    for i, st in enumerate(safe.get("preprocessing") or []):
+        if isinstance(st, Mapping):
+            name = st.get("name", st.get("step", f"step {i + 1}"))
+            params = {k: v for k, v in st.items() if k not in ("name", "step")}
+            steps.append((str(name), _fmt(params) if params else ""))
+        else:
+            steps.append((str(st), ""))
+    return {"rows": rows, "bad": bad_rows, "steps": steps}
+
+
+def _estimates_section(est: Mapping, onset, offset, sfreq) -> tuple:
+    """Section 2 content, the stability-over-time figure (or None), the channels, window caveats."""
+    where = "estimates"
+    t0 = as_array(_get(est, "t_start", where), "estimates['t_start']", ndim=1)
+    t1 = as_array(_get(est, "t_stop", where), "estimates['t_stop']", ndim=1, shape=(t0.size,))
+    if np.any(t1 <= t0):
+        raise ValueError("estimates['t_stop'] must be later than t_start in every window")
+    alpha = as_array(_get(est, "alpha", where), "estimates['alpha']", ndim=2, shape=(t0.size, None))
+    n = alpha.shape[1]
+    channels = as_names(_get(est, "channels", where), n, "estimates['channels']")
+    ci = est.get("alpha_ci")
+    t_mid = 0.5 * (t0 + t1)
+    fig = plot_alpha_timecourse(t_mid, alpha, channels, onset=onset, offset=offset, ci=ci)
+    r2 = est.get("r2")
+    if r2 is not None:
+        r2 = as_array(r2, "estimates['r2']", ndim=(1, 2))
+        r2 = np.broadcast_to(r2[:, None], alpha.shape) if r2.ndim == 1 else r2
+        if r2.shape != alpha.shape:
+            raise ValueError(f"estimates['r2'] must have shape {(t0.size,)} or {alpha.shape}, got {r2.shape}")
+    ictal = (t_mid >= onset) & (t_mid <= offset) if onset is not None and offset is not None else None
+    pre = t_mid < onset if onset is not None else None
+    head = ["channel", "median α", "α 5th–95th percentile"]
+    if pre is not None and pre.any():
+        head.append("median α before onset")
+    if ictal is not None and ictal.any():
+        head.append("median α during the seizure")
+    if r2 is not None:
+        head.append("median one-step R²")
+    rows = []
+    for i, c in enumerate(channels):
+        a = alpha[:, i]
+        lo, hi = np.percentile(a, [5, 95])
+        row = [c, _fmt(np.median(a)), f"{lo:.3g} – {hi:.3g}"]
+        if pre is not None and pre.any():
+            row.append(_fmt(np.median(a[pre])))
+        if ictal is not None and ictal.any():
+            row.append(_fmt(np.median(a[ictal])))
+        if r2 is not None:
+            row.append(_fmt(np.median(r2[:, i])))
+        rows.append(row)
+    length = float(np.median(t1 - t0))
+    step = float(np.median(np.diff(t0))) if t0.size > 1 else None
+    info = [f"{t0.size} windows of {length:.3g} s" + (f", every {step:.3g} s" if step else "")
+            + f", {n} channels."]
+    section = {"figure": _figure(fig, "Fractional order α(t) per channel (window centres). "
+                                      "Dashed line: seizure onset; dotted: offset; shaded: ictal span."),
+               "head": head, "rows": rows, "info": info}
+    stab = None
+    if "reed_radius" in est and "long_memory_unstable" in est:
+        stab = _figure(plot_stability(t_mid, est["reed_radius"], est["long_memory_unstable"], onset, offset),
+                       "Stability over time: Reed-style one-step approximation (top) and the exact "
+                       "long-memory test (bottom).")
+    limits = _window_limits(length, sfreq if sfreq is not None else est.get("sfreq"), n)
+    return section, stab, channels, limits
+
+
+def _window_limits(length: float, sfreq, n: int) -> list[str]:
+    if sfreq is None:
+        return [f"Each window lasts {length:.3g} s. Shorter windows follow changes faster but the "
+                "estimates have a larger variance."]
+    samples = int(round(length * float(np.asarray(sfreq, dtype=float))))
+    return [f"Each window has about {samples} samples ({length:.3g} s at {float(sfreq):.4g} Hz) to fit "
+            f"{n + 1} parameters per channel (one row of A and α), i.e. about {samples / (n + 1):.0f} "
+            "samples per parameter. Shorter windows follow changes faster but the estimates have a "
+            "larger variance; longer windows average over changes of state."]
+
+
+def _stability_rows(models: Mapping, reports: Mapping | None) -> tuple[list, list[str]]:
+    rows, notes = [], []
+    for name, model in models.items():
+        if reports is not None and name in reports:
+            reps = list(reports[name])
+        else:
+            a = model["alpha"]
+            reps = [stability_reed(a, model["A"]).as_dict(), stability_long_memory(a, model["A"]).as_dict()]
+        verdicts = {}
+        for r in reps:
+            test = str(_get(r, "test", f"models['stability'][{name!r}] entry"))
+            label, what = _TESTS.get(test, (test, str(r.get("description", ""))))
+            stable = bool(_get(r, "stable", f"stability report {test!r}"))
+            measure = float(_get(r, "measure", f"stability report {test!r}"))
+            if test == "reed_one_step":
+                value = f"ρ = {measure:.3g}"
+            elif test == "long_memory_argument_principle":
+                value = f"{int(round(measure))} unstable zero(s)"
+            else:
+                value = _fmt(measure)
+            verdicts[test] = stable
+            rows.append({"model": _MODEL_LABELS.get(name, name), "test": label, "what": what,
+                         "stable": stable, "value": value})
+        if verdicts.get("reed_one_step") and verdicts.get("long_memory_argument_principle") is False:
+            notes.append(f"For the {_MODEL_LABELS.get(name, name)} model the one-step approximation "
+                         "looks stable but the exact long-memory test finds unstable zeros: the model's "
+                         "response grows without bound. Trust the exact test.")
+    return rows, notes
+
+
+def _models_section(models: Mapping, channels) -> dict:
+    if not isinstance(models, Mapping):
+        raise ValueError("models must be a dict")
+    nets = {}
+    for name, m in models.items():
+        if name == "stability":
+            continue
+        where = f"models[{name!r}]"
+        a = as_array(_get(m, "alpha", where), f"{where}['alpha']", ndim=1)
+        A = as_array(_get(m, "A", where), f"{where}['A']", ndim=2, shape=(a.size, a.size))
+        nets[name] = {"alpha": a, "A": A, "t": m.get("t")}
+    if not nets:
+        raise ValueError("models has no model (expected 'pre' and/or 'ictal')")
+    n = {v["alpha"].size for v in nets.values()}
+    if len(n) != 1:
+        raise ValueError(f"models have different numbers of channels: {sorted(n)}")
+    n = n.pop()
+    channels = channels if channels is not None and len(channels) == n else [f"ch{i + 1}" for i in range(n)]
+    head = ["channel"] + [f"α {_MODEL_LABELS.get(k, k)}" for k in nets]
+    if "pre" in nets and "ictal" in nets:
+        head.append("change (ictal − pre-ictal)")
+    rows = []
+    for i, c in enumerate(channels):
+        row = [c] + [_fmt(v["alpha"][i]) for v in nets.values()]
+        if "pre" in nets and "ictal" in nets:
+            row.append(f"{nets['ictal']['alpha'][i] - nets['pre']['alpha'][i]:+.3g}")
+        rows.append(row)
+    times = [(_MODEL_LABELS.get(k, k), _time(v["t"])) for k, v in nets.items() if v["t"] is not None]
+    fig = None
+    if "pre" in nets and "ictal" in nets:
+        fig = _figure(plot_model_heatmaps(nets["pre"]["A"], nets["ictal"]["A"], channels,
+                                          nets["pre"]["alpha"], nets["ictal"]["alpha"]),
+                      "Coupling matrices A (row i: target channel, column j: source channel) on one "
+                      "diverging colour scale, and α per channel.")
+    stab_rows, stab_notes = _stability_rows(nets, models.get("stability"))
+    return {"head": head, "rows": rows, "times": times, "figure": fig,
+            "stability": stab_rows, "stability_notes": stab_notes}
+
+
+def _channel_conditions(arr: dict, summary: Mapping, names: list[str]) -> list[dict]:
+    """Per channel: actuation, Theorem 1 (row of A − A_d in Im B), Theorem 2 (α steered)."""
+    A, B, Ad, K = arr["A"], arr["B"], arr["A_d"], arr["K"]
+    n = A.shape[0]
+    P = B @ np.linalg.pinv(B)
+    Q = np.eye(n) - P
+    scale = max(1.0, float(np.abs(A - Ad).max()))
+    row_resid = np.linalg.norm(Q @ (A - Ad), axis=1)
+    mismatch = np.abs(A - B @ K - Ad).max(axis=1)
+    actuated = np.linalg.norm(Q, axis=0) <= 1e-9
+    t1_bad = set(summary.get("theorem1_channels", np.flatnonzero(row_resid > 1e-9 * scale).tolist()))
+    changed = arr["alpha"] != arr["alpha_d"]
+    default_unsteered = [] if np.linalg.matrix_rank(B) == n else np.flatnonzero(changed & ~actuated).tolist()
+    unsteered = set(summary.get("alpha_unsteered", default_unsteered))
+    rows = []
+    for i, c in enumerate(names):
+        rows.append({
+            "channel": c,
+            "alpha": f"{arr['alpha'][i]:.3g} → {arr['alpha_d'][i]:.3g}",
+            "actuated": bool(actuated[i]),
+            "theorem1": i not in t1_bad,
+            "alpha_steered": i not in unsteered,
+            "mismatch": _fmt(mismatch[i]),
+        })
+    return rows
+
+
+def _failures(conditions: list[dict]) -> str:
+    """One plain sentence naming the channels on which a condition fails."""
+    parts = []
+    for key, what in (("theorem1", "the coupling row cannot be realised (Theorem 1)"),
+                      ("alpha_steered", "the fractional order cannot be steered (Theorem 2)")):
+        bad = [c["channel"] for c in conditions if not c[key]]
+        if bad:
+            parts.append(f"{what} on {', '.join(bad)}")
+    if not parts:
+        return "Every condition holds on every channel."
+    return "Conditions that fail: " + "; ".join(parts) + "."
+
+
+def _steering_section(item: Mapping, channels) -> dict:
+    if not isinstance(item, Mapping):
+        raise ValueError("each steering entry must be a dict with 'name', 'arrays' and 'summary'")
+    name = str(_get(item, "name", "steering entry"))
+    where = f"steering[{name!r}]"
+    arrays = _get(item, "arrays", where)
+    summary = dict(_get(item, "summary", where))
+    arr = {}
+    for key in _STEERING_ARRAYS:
+        arr[key] = as_array(_get(arrays, key, f"{where}['arrays']"), f"{where}['arrays'][{key!r}]",
+                            ndim=(1, 2))
+    x = as_array(arr["x"], f"{where} x", ndim=2)
+    T, n = x.shape[0] - 1, x.shape[1]
+    for key, shape in (("A", (n, n)), ("A_d", (n, n)), ("alpha", (n,)), ("alpha_d", (n,)),
+                       ("x0", (n,)), ("xd", (n,))):
+        if arr[key].shape != shape:
+            raise ValueError(f"{where}['arrays'][{key!r}] must have shape {shape}, got {arr[key].shape}")
+    p = arr["u"].shape[1] if arr["u"].ndim == 2 else -1
+    for key, shape in (("u", (T, p)), ("u_tilde", (T, p)), ("B", (n, p)), ("K", (p, n))):
+        if arr[key].shape != shape:
+            raise ValueError(f"{where}['arrays'][{key!r}] must have shape {shape}, got {arr[key].shape}")
+    x_target = arrays["x_target"] if "x_target" in arrays else None
+    if item.get("channels") is not None:
+        names = as_names(item["channels"], n, f"{where}['channels']")
+    elif channels is not None and len(channels) == n:
+        names = list(channels)
+    else:
+        names = [f"x{i + 1}" for i in range(n)]
+    status = str(summary.get("status", "unknown"))
+    summary.setdefault("peak_u", float(np.max(np.abs(arr["u"]))) if arr["u"].size else 0.0)
+    summary.setdefault("peak_u_tilde", float(np.max(np.abs(arr["u_tilde"]))) if arr["u_tilde"].size else 0.0)
+    summary.setdefault("horizon", T)
+    rows = [(label, _fmt(summary[key]) + (f" of n = {n}" if key == "reachability_rank" else ""))
+            for key, label in _SUMMARY_ROWS if key in summary]
+    fig = plot_steering(x, x_target, arr["u"], arr["u_tilde"], arr["xd"], title=name, channels=names)
+    conditions = _channel_conditions(arr, summary, names)
+    return {
+        "name": name,
+        "status": status,
+        "level": _STATUS_LEVEL.get(status, "warn"),
+        "headline": STATUS_TEXT.get(status, f"Status: {status}"),
+        "message": str(summary.get("message", "")),
+        "rows": rows,
+        "channels": conditions,
+        "failures": _failures(conditions),
+        "figure": _figure(fig, f"Steering problem “{name}”: states (achieved by the original network, "
+                               "solid; target network, dotted; x_d, dashed) and inputs (applied u, "
+                               "solid; target-network ũ, dashed)."),
+    }
+
+
+_STANDARD_LIMITS = [
+    "The α/A_ii trade-off. At lag 1 the model reads x[k+1] = (A + diag(α)) x[k] − Σ_{j≥1} ψ(α, j+1) "
+    "x[k−j]: one-step prediction determines A + diag(α) well, but α and the self-coupling A_ii "
+    "separately only through the weaker long-memory terms, so their estimates trade off against "
+    "each other.",
+    "α estimated from short windows is noisy; compare the changes between windows with their "
+    "spread, not single values.",
+    "Reed et al.'s wavelet estimate of α is biased toward 0 when A_ii ≠ 0 (the self-coupling "
+    "absorbs part of the memory).",
+    "The Reed-style stability test (eigenvalues of A + diag(α)) is a one-step approximation; only "
+    "the argument-principle test decides the stability of the long-memory model.",
+    "The models are linear and descriptive. They summarise the recorded dynamics; the steering "
+    "inputs are mathematical constructions on these models, not a stimulation protocol or a "
+    "treatment recommendation.",
+]
+
+
+# --------------------------------------------------------------------------- template
+_TEMPLATE = r"""<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<meta name="generator" content="ecogsteer {{ version }}">
+<title>{{ title }}</title>
+<style>
+:root { --ink:#1d2430; --muted:#5b6573; --line:#d7dce3; --ok:#007a5a; --warn:#a35f00; --bad:#b3261e; }
+* { box-sizing: border-box; }
+body { font-family: "Helvetica Neue", Arial, sans-serif; color: var(--ink); margin: 0 auto;
+       max-width: 1100px; padding: 24px 28px 60px; line-height: 1.45; font-size: 15px; }
+header { border-bottom: 3px solid var(--ink); margin-bottom: 18px; }
+h1 { font-size: 26px; margin: 0 0 6px; }
+h2 { font-size: 20px; border-bottom: 1px solid var(--line); padding-bottom: 4px; margin-top: 34px; }
+h3 { font-size: 16px; margin: 22px 0 8px; }
+.meta { color: var(--muted); font-size: 13px; margin: 0 0 10px; }
+.disclaimer { background: #f4f6f9; border-left: 4px solid var(--muted); padding: 8px 12px; font-size: 14px; }
+nav ol { columns: 2; font-size: 14px; }
+table { border-collapse: collapse; margin: 8px 0 14px; font-size: 13.5px; }
+th, td { border: 1px solid var(--line); padding: 4px 8px; text-align: left; vertical-align: top; }
+th { background: #eef1f5; }
+td.num { font-variant-numeric: tabular-nums; }
+.yes { color: var(--ok); font-weight: 600; }
+.no { color: var(--bad); font-weight: 600; }
+.status { border-radius: 4px; padding: 10px 14px; margin: 8px 0 12px; border: 1px solid; }
+.status.ok { border-color: var(--ok); background: #e8f5f0; }
+.status.warn { border-color: var(--warn); background: #fdf3e4; }
+.status.bad { border-color: var(--bad); background: #fbeaea; }
+.status .code { font-family: monospace; font-size: 13px; color: var(--muted); }
+.note { background: #fdf3e4; border-left: 4px solid var(--warn); padding: 6px 10px; }
+figure { margin: 12px 0 20px; break-inside: avoid; page-break-inside: avoid; }
+figure img { max-width: 100%; height: auto; border: 1px solid var(--line); }
+figcaption { color: var(--muted); font-size: 13px; margin-top: 4px; }
+section { break-inside: auto; }
+@page { size: A4; margin: 14mm; }
+@media print { body { max-width: none; padding: 0; font-size: 12px; } nav { display: none; }
+               h2 { break-after: avoid; } }
+</style>
+</head>
+<body>
+{% macro section(id) -%}
+<section id="{{ id }}">
+<h2>{{ headings[id] }}</h2>
+{{ caller() }}
+</section>
+{%- endmacro %}
+{% macro figure(f) -%}
+<figure><img src="data:image/png;base64,{{ f.data }}" alt="{{ f.caption }}">
+<figcaption>{{ f.caption }}</figcaption></figure>
+{%- endmacro %}
+{% macro table(head, rows) -%}
+<table><thead><tr>{% for h in head %}<th>{{ h }}</th>{% endfor %}</tr></thead><tbody>
+{% for row in rows %}<tr>{% for v in row %}<td class="num">{{ v }}</td>{% endfor %}</tr>
+{% endfor %}</tbody></table>
+{%- endmacro %}
+{% macro fields(rows) -%}
+<table><tbody>
+{% for label, value in rows %}<tr><th scope="row">{{ label }}</th><td>{{ value }}</td></tr>
+{% endfor %}</tbody></table>
+{%- endmacro %}
+<header>
+<h1>{{ title }}</h1>
+<p class="meta">Generated by ecogsteer {{ version }} on {{ generated }}.</p>
+<p class="disclaimer">Research report. The fractional-order network models are linear and descriptive;
+nothing in this report is a diagnosis or a treatment recommendation.</p>
+</header>
+<nav><h2>Contents</h2><ol>
+{% for id, heading in toc %}<li><a href="#{{ id }}">{{ heading }}</a></li>
+{% endfor %}</ol></nav>
+
+{% if recording %}{% call section("recording") %}
+{% if recording.rows %}{{ fields(recording.rows) }}{% endif %}
+<h3>Bad channels</h3>
+{% if recording.bad %}{{ table(["channel", "reason"], recording.bad) }}{% else %}<p>None reported.</p>{% endif %}
+<h3>Preprocessing</h3>
+{% if recording.steps %}<ol>
+{% for name, params in recording.steps %}<li><strong>{{ name }}</strong>{% if params %}: {{ params }}{% endif %}</li>
+{% endfor %}</ol>{% else %}<p>None reported.</p>{% endif %}
+{% endcall %}{% endif %}
+
+{% if estimates %}{% call section("alpha") %}
+{% for line in estimates.info %}<p>{{ line }}</p>{% endfor %}
+{{ figure(estimates.figure) }}
+{{ table(estimates.head, estimates.rows) }}
+{% endcall %}{% endif %}
+
+{% if models %}{% call section("models") %}
+{% if models.times %}<p>{% for name, t in models.times %}{{ name }} model: {{ t }}{% if not loop.last %}; {% endif %}{% endfor %}.</p>{% endif %}
+{{ table(models.head, models.rows) }}
+{% if models.figure %}{{ figure(models.figure) }}{% endif %}
+{% endcall %}{% endif %}
+
+{% if stability %}{% call section("stability") %}
+<p>Two tests are reported. The Reed-style test looks at one step only; the long-memory test is
+exact for the fractional model. When they disagree, the exact test decides.</p>
+{% if stability.rows %}<table><thead><tr><th>model</th><th>test</th><th>what it checks</th><th>result</th><th>verdict</th></tr></thead><tbody>
+{% for r in stability.rows %}<tr><td>{{ r.model }}</td><td>{{ r.test }}</td><td>{{ r.what }}</td><td class="num">{{ r.value }}</td>
+<td class="{{ 'yes' if r.stable else 'no' }}">{{ 'stable' if r.stable else 'unstable' }}</td></tr>
+{% endfor %}</tbody></table>{% endif %}
+{% for note in stability.notes %}<p class="note">{{ note }}</p>{% endfor %}
+{% if stability.figure %}{{ figure(stability.figure) }}{% endif %}
+{% endcall %}{% endif %}
+
+{% if steering %}{% call section("steering") %}
+{% for s in steering %}
+<article id="steering-{{ loop.index }}">
+<h3>Steering problem: {{ s.name }}</h3>
+<div class="status {{ s.level }}"><p><strong>{{ s.headline }}</strong> <span class="code">(status: {{ s.status }})</span></p>
+{% if s.message %}<p>{{ s.message }}</p>{% endif %}</div>
+{{ fields(s.rows) }}
+<p><strong>{{ s.failures }}</strong></p>
+<p>Conditions per channel (Theorem 1: the channel's row of A − A_d lies in Im(B); Theorem 2: its memory can be moved to α_d):</p>
+<table><thead><tr><th>channel</th><th>α → α_d</th><th>actuated (e_i ∈ Im B)</th><th>coupling row realised (Thm 1)</th><th>α steered (Thm 2)</th><th>max |A_eff − A_d| in row</th></tr></thead><tbody>
+{% for c in s.channels %}<tr><td>{{ c.channel }}</td><td class="num">{{ c.alpha }}</td>
+<td class="{{ 'yes' if c.actuated else 'no' }}">{{ 'yes' if c.actuated else 'no' }}</td>
+<td class="{{ 'yes' if c.theorem1 else 'no' }}">{{ 'yes' if c.theorem1 else 'fails' }}</td>
+<td class="{{ 'yes' if c.alpha_steered else 'no' }}">{{ 'yes' if c.alpha_steered else 'fails' }}</td>
+<td class="num">{{ c.mismatch }}</td></tr>
+{% endfor %}</tbody></table>
+{{ figure(s.figure) }}
+</article>
+{% endfor %}
+{% endcall %}{% endif %}
+
+{% if limits %}{% call section("limits") %}
+<ul>
+{% for item in limits %}<li>{{ item }}</li>
+{% endfor %}</ul>
+{% endcall %}{% endif %}
+
+{% if figures %}{% call section("figures") %}
+{% for f in figures %}{{ figure(f) }}
+{% endfor %}
+{% endcall %}{% endif %}
+</body>
+</html>
+"""
+
+_HEADINGS = {
+    "recording": "1. The recording",
+    "alpha": "2. Fractional order α(t) and the seizure",
+    "models": "3. Pre-ictal vs ictal model",
+    "stability": "4. Stability",
+    "steering": "5. Steering: feasibility and results",
+    "limits": "6. Limits of the estimates",
+    "figures": "Additional figures",
+}
+
+
+def _environment() -> Environment:
+    return Environment(autoescape=True, trim_blocks=False, lstrip_blocks=False, keep_trailing_newline=True)
+
+
+# --------------------------------------------------------------------------- public API
+def build_report(out_html, *, title: str, recording=None, estimates=None, models=None, steering=None,
+                 limits=None, figures=None, pdf: bool = False) -> Path:
+    """Write a self-contained HTML report (and optionally ``<stem>.pdf``).
+
+    Every section is optional and rendered only when its input is given.
+
+    Parameters
+    ----------
+    out_html : path-like
+        Output file, written atomically.
+    title : str
+        Page title.
+    recording : dict, optional
+        Safe summary of the recording.  Only :data:`RECORDING_FIELDS` are
+        rendered: ``file`` (only its name is shown), ``format``, ``sfreq``,
+        ``n_samples``, ``duration``, ``channels``, ``bad_channels`` (dict
+        name → reason, or list of names / ``{"name", "reason"}`` dicts),
+        ``preprocessing`` (list of dicts with ``name`` plus parameters, or
+        strings), ``onset``/``offset`` (s) and ``onset_source``.
+    estimates : dict, optional
+        ``estimates.npz`` contents: ``t_start``, ``t_stop`` (W,), ``alpha``
+        (W, n), ``channels``; optional ``A``, ``sfreq``, ``r2`` (W,) or (W, n),
+        ``alpha_ci`` (W, n, 2), and ``reed_radius``/``long_memory_unstable``
+        (W,) for a stability-over-time figure.
+    models : dict, optional
+        ``{"pre": {"alpha", "A", "t"}, "ictal": {...}, "stability": {"pre":
+        [StabilityReport.as_dict(), ...], "ictal": [...]}}``.  Without
+        ``"stability"`` both tests of :mod:`ecogsteer.model` are computed.
+    steering : list of dict, optional
+        One per problem: ``name``, ``arrays`` (``steering.npz`` contents),
+        ``summary`` (``summary.json`` dict), optional ``channels``.
+    limits : list of str or False, optional
+        Extra caveats appended to the standard ones.  The "limits" section is
+        rendered whenever estimates, models or steering are shown, unless
+        ``limits=False``.
+    figures : dict of str -> Figure or PNG bytes, optional
+        Further figures (caption → figure), e.g. the paper figures.
+    pdf : bool
+        Also print the page to ``out_html.with_suffix(".pdf")`` with the
+        system Chromium (see :func:`html_to_pdf`).
+
+    Returns
+    -------
+    Path
+        The HTML file.
+    """
+    out_html = Path(out_html)
+    rec = _recording_section(recording) if recording is not None else None
+    onset = offset = sfreq = None
+    rec_channels = None
+    if recording is not None:
+        onset, offset, sfreq = recording.get("onset"), recording.get("offset"), recording.get("sfreq")
+        rec_channels = as_names(recording["channels"]) if "channels" in recording else None
+    est = stab_fig = None
+    channels = rec_channels
+    limit_items: list[str] = []
+    if estimates is not None:
+        if not isinstance(estimates, Mapping):
+            raise ValueError("estimates must be a dict (e.g. the contents of estimates.npz)")
+        onset = estimates.get("onset", onset) if onset is None else onset
+        offset = estimates.get("offset", offset) if offset is None else offset
+        est, stab_fig, channels, limit_items = _estimates_section(estimates, onset, offset, sfreq)
+    mod = _models_section(models, channels) if models is not None else None
+    stability = None
+    if mod is not None or stab_fig is not None:
+        stability = {"rows": mod["stability"] if mod else [], "notes": mod["stability_notes"] if mod else [],
+                     "figure": stab_fig}
+    steer = [_steering_section(item, channels) for item in steering] if steering else None
+    if limits is False or not (est or mod or steer):
+        lim = list(limits) if limits not in (None, False) else []
+    else:
+        lim = _STANDARD_LIMITS[:1] + limit_items + _STANDARD_LIMITS[1:] + [str(s) for s in (limits or [])]
+    figs = [_figure(f, str(caption)) for caption, f in (figures or {}).items()]
+    present = {"recording": rec, "alpha": est, "models": mod, "stability": stability,
+               "steering": steer, "limits": lim, "figures": figs}
+    toc = [(key, _HEADINGS[key]) for key, v in present.items() if v]
+    html = _environment().from_string(_TEMPLATE).render(
+        title=str(title), version=__version__, headings=_HEADINGS, toc=toc,
+        generated=_dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
+        recording=rec, estimates=est, models=mod, stability=stability, steering=steer,
+        limits=lim, figures=figs,
+    )
+    atomic_write_text(out_html, html)
+    if pdf:
+        html_to_pdf(out_html, out_html.with_suffix(".pdf"))
+    return out_html
+
+
+def find_chromium() -> str:
+    """Path of the system Chromium, or a ``RuntimeError`` saying how to install it."""
+    for name in ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable"):
+        found = shutil.which(name)
+        if found:
+            return found
+    raise RuntimeError("Chromium is needed to print the report to PDF but was not found; "
+                       "install it with `apt-get install chromium` (Debian/Ubuntu).")
+
+
+def html_to_pdf(html, pdf, *, timeout: float = 120.0) -> Path:
+    """Print a local HTML file to PDF with headless Chromium, atomically.
+
+    Runs ``chromium --headless --no-sandbox --disable-gpu --no-first-run
+    --disable-background-networking --print-to-pdf=… file://…`` with a
+    throw-away profile, checks that the result is a PDF, and moves it into
+    place through :func:`ecogsteer.atomic.atomic_write_bytes`.
+    """
+    html, pdf = Path(html).resolve(), Path(pdf)
+    if not html.is_file():
+        raise FileNotFoundError(f"no HTML file to print: {html}")
+    exe = find_chromium()
+    with tempfile.TemporaryDirectory(prefix="ecogsteer-pdf-") as tmp:
+        out = Path(tmp) / "report.pdf"
+        cmd = [exe, "--headless", "--no-sandbox", "--disable-gpu", "--no-first-run",
+               "--disable-background-networking", "--disable-component-update", "--disable-sync",
+               "--disable-extensions", "--no-pdf-header-footer", f"--user-data-dir={Path(tmp) / 'profile'}",
+               f"--print-to-pdf={out}", html.as_uri()]
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout,
+                                  env={**os.environ, "HOME": tmp})
+        except subprocess.TimeoutExpired:
+            raise RuntimeError(f"Chromium did not print {html.name} within {timeout:.0f} s") from None
+        data = out.read_bytes() if out.exists() else b""
+        if proc.returncode != 0 or not data.startswith(b"%PDF"):
+            tail = "\n".join(proc.stderr.strip().splitlines()[-5:])
+            raise RuntimeError(f"Chromium failed to print {html.name} to PDF (exit code {proc.returncode}):\n{tail}")
+    return atomic_write_bytes(pdf, data)

@@ -10,6 +10,8 @@ import logging
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from . import __version__
 
 log = logging.getLogger("ecogsteer")
@@ -35,9 +37,57 @@ def _cmd_steer(args) -> int:
 
 
 def _cmd_estimate(args) -> int:
-    from .workflow import estimate_from_args
+    from .preprocess import Preprocessing
+    from .workflow import estimate_recording, write_estimates
 
-    return estimate_from_args(args)
+    prep = Preprocessing(notch=args.notch, l_freq=args.l_freq, h_freq=args.h_freq, car=args.car,
+                         resample_to=args.resample, detect_bads=not args.keep_bads, demean=True)
+    memory = None if args.memory is None else ("full" if args.memory == "full" else _int(args.memory, "--memory"))
+    history = "window" if args.history == "window" else float(args.history)
+    result = estimate_recording(
+        args.recording, window=args.window, step=args.step, channels=args.channels, n_channels=args.n_channels,
+        estimator=args.estimator, memory=memory, history=history, preprocessing=prep, onset=args.onset,
+        offset=args.offset, sfreq=args.sfreq, t_min=args.t_min, t_max=args.t_max, alpha_max=args.alpha_max,
+        unknown_inputs=args.unknown_inputs, ci=not args.no_ci, progress=not args.no_progress)
+    files = write_estimates(args.out, result)
+    a = result.alpha
+    print(f"{Path(args.recording).name}: {result.n_windows} windows x {a.shape[1]} channels, "
+          f"alpha {a.min():.3f} … {a.max():.3f}, median R² {float(np.median(result.r2_overall)):.3f}; "
+          f"bad channels: {', '.join(result.bad_channels) or 'none'} -> {files['estimates']}")
+    return 0
+
+
+def _int(text, option):
+    try:
+        return int(text)
+    except ValueError:
+        raise ValueError(f'{option} must be "full" or an integer, got {text!r}') from None
+
+
+def _add_estimate_arguments(e) -> None:
+    e.add_argument("--window", type=float, default=1.0, help="window length in seconds (default 1)")
+    e.add_argument("--step", type=float, default=None, help="step between windows in seconds (default: window)")
+    e.add_argument("--channels", nargs="+", default=None, metavar="NAME", help="use exactly these channels")
+    e.add_argument("--n-channels", type=int, default=None, metavar="N", help="use the first N good channels")
+    e.add_argument("--estimator", choices=("profile", "wavelet"), default="profile",
+                   help="profile likelihood (default, consistent) or Reed/Gupta's Haar wavelet slope")
+    e.add_argument("--memory", default=None, help='GL lags: "full" or an integer (default: estimator default)')
+    e.add_argument("--history", default="0", help='seconds of preceding samples used as memory, or "window"')
+    e.add_argument("--alpha-max", type=float, default=1.5, help="upper end of the alpha search (profile)")
+    e.add_argument("--unknown-inputs", action="store_true", help="also estimate sparse unknown inputs (LASSO)")
+    e.add_argument("--no-ci", action="store_true", help="skip the profile-likelihood intervals")
+    e.add_argument("--onset", type=float, default=None, help="seizure onset in seconds (overrides the file)")
+    e.add_argument("--offset", type=float, default=None, help="seizure offset in seconds")
+    e.add_argument("--sfreq", type=float, default=None, help="sampling rate, for .mat files without Fs")
+    e.add_argument("--t-min", type=float, default=None, help="analyse from this time (s)")
+    e.add_argument("--t-max", type=float, default=None, help="analyse up to this time (s)")
+    e.add_argument("--notch", type=float, nargs="+", default=None, metavar="HZ", help="notch frequencies")
+    e.add_argument("--l-freq", type=float, default=None, help="band-pass low edge (Hz)")
+    e.add_argument("--h-freq", type=float, default=None, help="band-pass high edge (Hz)")
+    e.add_argument("--car", action="store_true", help="common-average reference")
+    e.add_argument("--resample", type=float, default=None, metavar="HZ", help="resample to this rate")
+    e.add_argument("--keep-bads", action="store_true", help="do not drop flat/non-finite/extreme channels")
+    e.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
 def _cmd_run(args) -> int:
@@ -60,23 +110,15 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("estimate", help="fit one fractional-order network per window of a recording")
     e.add_argument("recording", help="EDF/BDF, BrainVision .vhdr, FIF, BIDS iEEG path, or .mat")
     e.add_argument("--out", required=True, help="output folder for estimates.npz and windows.csv")
-    try:
-        from .workflow import add_estimate_arguments
-    except ImportError:  # estimation workflow not available
-        add_estimate_arguments = None
-    if add_estimate_arguments is not None:
-        add_estimate_arguments(e)
+    _add_estimate_arguments(e)
     e.set_defaults(func=_cmd_estimate)
 
     r = sub.add_parser("run", help="run a pipeline (.toml) from data to steering, report and Rerun log")
     r.add_argument("pipeline", help="pipeline file, e.g. pipelines/demo.toml")
     r.add_argument("--out", required=True, help="output folder")
-    try:
-        from .runner import add_run_arguments
-    except ImportError:
-        add_run_arguments = None
-    if add_run_arguments is not None:
-        add_run_arguments(r)
+    from .runner import add_run_arguments
+
+    add_run_arguments(r)
     r.set_defaults(func=_cmd_run)
     return p
 

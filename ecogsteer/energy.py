@@ -25,8 +25,8 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .model import MemoryLoop, as_memory
-from .fractional import gl_weights
+from .model import MemoryLoop, MemoryTerm, as_memory
+from .fractional import causal_convolve, gl_weights
 
 __all__ = ["QPResult", "solve_energy_qp"]
 
@@ -84,6 +84,54 @@ def _conv_rows(rows: _Rows, row0, out_idx, x_idx, w, J, T, n):
         rows.add(row0 + kk[:, None] * n + np.arange(n), x_idx[kk - j], vals)
 
 
+def _dynamics_rows(eq: _Rows, loop: MemoryLoop, xs, vs, J, T, n, lifted):
+    """Rows ``x[k+1] − A x[k] − B v[k] + Σ_r L_r c_r[k] = 0`` (and the rows defining ``c_r``)."""
+    r = eq.new(T * n, 0.0)
+    kk = np.arange(T)
+    eq.add(r + kk[:, None] * n + np.arange(n), xs[1:], 1.0)
+    Ar, Ac = np.nonzero(loop.A)
+    eq.add(r + kk[:, None] * n + Ar, xs[:T][:, Ac], -loop.A[Ar, Ac])
+    Br, Bc = np.nonzero(loop.B)
+    eq.add(r + kk[:, None] * n + Br, vs[:, Bc], -loop.B[Br, Bc])
+    for t, cvar in zip(loop.terms, lifted):
+        mem = J if t.memory is None else (t.memory if J is None else min(J, t.memory))
+        w = gl_weights(t.order, T + 1)[1:]
+        if cvar is None:
+            for j in range(T if mem is None else min(T, mem + 1)):
+                kj = np.arange(j, T)
+                eq.add(r + kj[:, None] * n + np.arange(n), xs[kj - j], np.broadcast_to(w[j], (kj.size, n)))
+        else:
+            Lr, Lc = np.nonzero(t.L)
+            eq.add(r + kk[:, None] * n + Lr, cvar[:, Lc], t.L[Lr, Lc])
+            r2 = eq.new(T * n, 0.0)
+            _conv_rows(eq, r2, cvar, xs, w, mem, T, n)
+
+
+def _plant_loop(loop: MemoryLoop, K, Bp, alpha, alpha_d, J):
+    """The original network ``N(α, A, B)`` when ``loop`` is its achieved loop under ``K``, else None.
+
+    With full memory the design loop is exactly the closed loop of the original
+    network under the Theorem-3 law (errata 5): ``A_eff = A − BK`` and
+    ``M_j = D^α_{j+1} + P_B D̃_{j+1}``, ``P_B = B B⁺``.  Every trajectory
+    ``(x, ũ)`` of the loop is the trajectory ``(x, u)`` of the network with
+    ``u = ũ − K x − B⁺ d``, so the QP can be posed on ``(x, u)`` with the
+    network's diagonal memory only.  Checked on the first lags of the kernels.
+    """
+    if J is not None or any(t.memory is not None for t in loop.terms):
+        return None
+    n = loop.n
+    lags = 8
+    wa = gl_weights(alpha, lags + 2)[1:]
+    wd = gl_weights(alpha_d, lags + 2)[1:]
+    want = np.zeros((lags + 1, n, n))
+    idx = np.arange(n)
+    want[:, idx, idx] = wa
+    want += (loop.B @ Bp)[None] * (wd - wa)[:, None, :]
+    if not np.allclose(loop.kernels(lags + 1), want, rtol=1e-12, atol=1e-14):
+        return None
+    return MemoryLoop(loop.A + loop.B @ np.asarray(K, float), loop.B, (MemoryTerm(None, alpha),))
+
+
 def solve_energy_qp(loop: MemoryLoop, x0, xd, horizon: int, *, K, Bp, alpha, alpha_d,
                     memory=None, u_max=None, u_tilde_max=None, x_max=None,
                     objective: str = "u", verbose: bool = False) -> QPResult:
@@ -110,65 +158,78 @@ def solve_energy_qp(loop: MemoryLoop, x0, xd, horizon: int, *, K, Bp, alpha, alp
     Returns
     -------
     QPResult
+
+    Notes
+    -----
+    The variables kept are the fewest that state the problem exactly: when
+    only ``u`` enters (objective ``"u"``, no bound on ``ũ``) and the memory is
+    full, the QP is posed on ``(x, u)`` with the original network's dynamics
+    (one diagonal memory convolution, see :func:`_plant_loop`); when only ``ũ``
+    enters, on ``(x, ũ)`` with the design loop's.  The other input follows
+    from the Theorem-3 law afterwards.  Otherwise all of ``[ũ, x, u, c, d]``
+    are variables (the general form of the module docstring).
     """
+    return _solve(loop, x0, xd, horizon, K=K, Bp=Bp, alpha=alpha, alpha_d=alpha_d, memory=memory,
+                  u_max=u_max, u_tilde_max=u_tilde_max, x_max=x_max, objective=objective,
+                  verbose=verbose)
+
+
+def _solve(loop, x0, xd, horizon, *, K, Bp, alpha, alpha_d, memory, u_max, u_tilde_max, x_max,
+           objective, verbose, formulation="auto"):
+    # formulation: "auto" (fewest variables) or "full" (every variable, the reference)
     import clarabel
 
     J = as_memory(memory)
     T, n, p = int(horizon), loop.n, loop.p
     x0 = np.asarray(x0, float)
     xd = np.asarray(xd, float)
+    K = np.asarray(K, float)
+    Bp = np.asarray(Bp, float)
+    need_u = objective == "u" or u_max is not None
+    need_ut = objective == "u_tilde" or u_tilde_max is not None
+    plant = None
+    if formulation == "auto" and not need_ut:
+        plant = _plant_loop(loop, K, Bp, alpha, alpha_d, J)
+    reduced_ut = formulation == "auto" and not need_u
     # variable layout
     off = 0
-    ut = np.arange(off, off + T * p).reshape(T, p); off += T * p
+    ut = us = ds = None
+    if plant is None:
+        ut = np.arange(off, off + T * p).reshape(T, p); off += T * p
     xs = np.arange(off, off + (T + 1) * n).reshape(T + 1, n); off += (T + 1) * n
-    us = np.arange(off, off + T * p).reshape(T, p); off += T * p
+    if plant is not None or not reduced_ut:
+        us = np.arange(off, off + T * p).reshape(T, p); off += T * p
+    dyn = plant if plant is not None else loop
     lifted = []
-    for t in loop.terms:
+    for t in dyn.terms:
         if t.L is not None:
             lifted.append(np.arange(off, off + T * n).reshape(T, n)); off += T * n
         else:
             lifted.append(None)
-    ds = np.arange(off, off + T * n).reshape(T, n); off += T * n
+    if plant is None and not reduced_ut:
+        ds = np.arange(off, off + T * n).reshape(T, n); off += T * n
     nv = off
 
     eq = _Rows(nv)
     # x[0] = x0, x[T] = xd
     r = eq.new(n, x0); eq.add(r + np.arange(n), xs[0], 1.0)
     r = eq.new(n, xd); eq.add(r + np.arange(n), xs[T], 1.0)
-    # dynamics: x[k+1] − A x[k] − B ũ[k] + Σ_r L_r c_r[k] = 0
-    r = eq.new(T * n, 0.0)
-    kk = np.arange(T)
-    rowsT = r + kk[:, None] * n + np.arange(n)                      # (T, n)
-    eq.add(rowsT, xs[1:], 1.0)
-    Ar, Ac = np.nonzero(loop.A)
-    eq.add(r + kk[:, None] * n + Ar, xs[:T][:, Ac], -loop.A[Ar, Ac])
-    Br, Bc = np.nonzero(loop.B)
-    eq.add(r + kk[:, None] * n + Br, ut[:, Bc], -loop.B[Br, Bc])
-    for t, cvar in zip(loop.terms, lifted):
-        mem = J if t.memory is None else (t.memory if J is None else min(J, t.memory))
-        w = gl_weights(t.order, T + 1)[1:]
-        if cvar is None:
-            for j in range(T if mem is None else min(T, mem + 1)):
-                kj = np.arange(j, T)
-                eq.add(r + kj[:, None] * n + np.arange(n), xs[kj - j], np.broadcast_to(w[j], (kj.size, n)))
-        else:
-            Lr, Lc = np.nonzero(t.L)
-            eq.add(r + kk[:, None] * n + Lr, cvar[:, Lc], t.L[Lr, Lc])
-            r2 = eq.new(T * n, 0.0)
-            _conv_rows(eq, r2, cvar, xs, w, mem, T, n)
-    # compensation d[k] = Σ_j D̃_{j+1} x[k−j]
-    Dt = gl_weights(alpha_d, T + 1)[1:] - gl_weights(alpha, T + 1)[1:]
-    r = eq.new(T * n, 0.0)
-    _conv_rows(eq, r, ds, xs, Dt, J, T, n)
-    # applied input: u[k] − ũ[k] + K x[k] + B⁺ d[k] = 0
-    r = eq.new(T * p, 0.0)
-    rowsP = r + kk[:, None] * p
-    eq.add(rowsP + np.arange(p), us, 1.0)
-    eq.add(rowsP + np.arange(p), ut, -1.0)
-    Kr, Kc = np.nonzero(K)
-    eq.add(rowsP + Kr, xs[:T][:, Kc], np.asarray(K)[Kr, Kc])
-    Pr, Pc = np.nonzero(np.abs(Bp) > 1e-15)
-    eq.add(rowsP + Pr, ds[:, Pc], np.asarray(Bp)[Pr, Pc])
+    _dynamics_rows(eq, dyn, xs, us if plant is not None else ut, J, T, n, lifted)
+    if ds is not None:
+        # compensation d[k] = Σ_j D̃_{j+1} x[k−j]
+        Dt = gl_weights(alpha_d, T + 1)[1:] - gl_weights(alpha, T + 1)[1:]
+        r = eq.new(T * n, 0.0)
+        _conv_rows(eq, r, ds, xs, Dt, J, T, n)
+        # applied input: u[k] − ũ[k] + K x[k] + B⁺ d[k] = 0
+        r = eq.new(T * p, 0.0)
+        kk = np.arange(T)
+        rowsP = r + kk[:, None] * p
+        eq.add(rowsP + np.arange(p), us, 1.0)
+        eq.add(rowsP + np.arange(p), ut, -1.0)
+        Kr, Kc = np.nonzero(K)
+        eq.add(rowsP + Kr, xs[:T][:, Kc], K[Kr, Kc])
+        Pr, Pc = np.nonzero(np.abs(Bp) > 1e-15)
+        eq.add(rowsP + Pr, ds[:, Pc], Bp[Pr, Pc])
     A_eq, b_eq = eq.matrix()
 
     ineq = _Rows(nv)
@@ -202,5 +263,15 @@ def solve_energy_qp(loop: MemoryLoop, x0, xd, horizon: int, *, K, Bp, alpha, alp
         return QPResult("infeasible" if infeasible else status, False, None, None, None, None,
                         int(sol.iterations), float(sol.solve_time), msg)
     z = np.asarray(sol.x)
-    return QPResult("solved", True, z[ut], z[us], z[xs], float(sol.obj_val), int(sol.iterations),
+    x = z[xs]
+    if ut is None or us is None:
+        # the other input from the Theorem-3 law: u = ũ − K x − B⁺ d, d[k] = Σ_j D̃_{j+1} x[k−j]
+        n_terms = T if J is None else min(T, J + 1)
+        Dt = gl_weights(alpha_d, n_terms + 1)[1:] - gl_weights(alpha, n_terms + 1)[1:]
+        comp = causal_convolve(x[:T], Dt) @ Bp.T + x[:T] @ K.T
+        u_tilde = z[us] + comp if ut is None else z[ut]
+        u = z[ut] - comp if us is None else z[us]
+    else:
+        u_tilde, u = z[ut], z[us]
+    return QPResult("solved", True, u_tilde, u, x, float(sol.obj_val), int(sol.iterations),
                     float(sol.solve_time), f"QP solved by Clarabel in {sol.iterations} iterations")

@@ -6,13 +6,21 @@ coupling of the Grünwald–Letnikov difference on the previous sample.
 ``"profile"`` (default)
     Per channel, ``α_i ∈ [0, α_max]`` minimises the residual sum of squares of
     regressing ``Δ^{α_i} x_i[k]`` on ``x[k−1]`` (all channels as regressors),
-    ``k = 1 … K−1``.  Given ``α`` the rows of ``A`` decouple, and every row
-    shares the same regressor matrix, so one SVD serves the whole window and
-    the search is a 1-D problem per channel: a coarse grid for all channels at
-    once (one batched FFT convolution), then a vectorised bounded Brent search.
-    This is the conditional Gaussian (profile) likelihood of the model, and it
-    is consistent.  Its confidence interval is the profile-likelihood interval
-    ``{α : N log(RSS(α)/RSS(α̂)) ≤ χ²₁(0.95)}`` with ``N = K−1`` equations.
+    ``k = 1 … K−1``: the conditional Gaussian likelihood of the model,
+    profiled over ``A``, which is consistent.  Given ``α`` the rows of ``A``
+    decouple and share one regressor matrix (one SVD per window), so the search
+    is 1-D per channel.  The GL kernels ``ψ(α, ·)``, ``0 ≤ α ≤ α_max``, span a
+    space of dimension ≈ 20 to rounding; convolving every channel with a basis
+    of it (one batched FFT) and projecting once makes ``RSS_i(α)`` a
+    ``20 × 20`` quadratic form (:class:`_Reduced`), cheap enough for a grid of
+    step 0.01, a vectorised bounded Brent search from every local minimum of
+    it, and the profile-likelihood interval
+    ``{α : N log(RSS(α)/RSS(α̂)) ≤ χ²₁(0.95)}``, ``N = K−1``.  ``Δ^α̂ x``, ``A``
+    and the reported RSS are then computed exactly.  As ``x[k−1]`` is among
+    the regressors, ``RSS(0) = RSS(1)`` (``Δ¹x[k] = x[k] − x[k−1]``), so the profile has a minimum inside ``(0, 1)`` or beyond 1, and
+    on short windows it can have two basins; the interval then spans both.
+    ``α_max = 2.5`` by default: on the shared real ECoG (400–1000 Hz) the
+    estimates lie between 0.7 and 2.1.
 
 ``"wavelet"``
     The published method of Gupta, Pequito & Bogdan, "Learning latent
@@ -49,7 +57,6 @@ from scipy import fft as sp_fft
 from scipy import linalg as sla
 from scipy import stats
 
-from .fractional import _gl_recursion, gl_weights
 
 __all__ = [
     "EstimationError",
@@ -66,12 +73,18 @@ __all__ = [
 
 #: Number of past samples in the published wavelet estimator's GL difference (``numFract``).
 WAVELET_MEMORY = 20
-#: Default upper bound of the profile search: the 0–1 range reported for ECoG, with margin.
-DEFAULT_ALPHA_MAX = 1.5
+#: Default upper bound of the profile search (real ECoG at 400–1000 Hz gives 0.7–2.1, see the docs).
+DEFAULT_ALPHA_MAX = 2.5
 _GOLDEN = 0.5 * (3.0 - np.sqrt(5.0))
 _SQRT_EPS = np.sqrt(np.finfo(float).eps)
 #: Largest batch (channels × orders × FFT length) convolved at once.
-_CHUNK = 1 << 22
+_CHUNK = 1 << 19
+#: Relative singular value below which a GL kernel direction is dropped (rounding level).
+_BASIS_TOL = 1e-15
+#: Profile search defaults: grid step, tolerance on α̂ and on the interval ends.
+_GRID_STEP, _XTOL, _CI_XTOL = 0.01, 1e-7, 1e-5
+#: Iterations of the batched lasso ADMM between two stopping tests of all rows, and rows per batch.
+_ADMM_BLOCK, _ADMM_ROWS = 8, 512
 
 
 class EstimationError(ValueError):
@@ -193,7 +206,7 @@ class _Design:
     """The regression of one window: ``Δ^{α_i} x_i[k]`` on ``x[k−1]``, ``k = 1 … K−1``.
 
     Holds the SVD of the regressor matrix (numerical rank as in
-    ``numpy.linalg.matrix_rank``) and the FFT of the data, so that the
+    ``numpy.linalg.matrix_rank``) and the FFT of the data, so that the exact
     difference for any orders costs one product and one inverse FFT.
     """
 
@@ -204,6 +217,8 @@ class _Design:
         full = x if history is None else np.vstack([history, x])
         L = full.shape[0]
         self.n_terms = L if memory is None else min(L, memory + 1)
+        j = np.arange(1, self.n_terms, dtype=float)
+        self._jm1, self._inv_j = j - 1.0, 1.0 / j
         self.nfft = sp_fft.next_fast_len(L + self.n_terms - 1, real=True)
         self.Xf = sp_fft.rfft(full.T, n=self.nfft, axis=-1)  # (n, F), channel-major
         X = x[:-1]
@@ -212,45 +227,121 @@ class _Design:
         r = int(np.sum(s > tol))
         self.rank = r
         self.Ur = np.ascontiguousarray(U[:, :r].T)  # (r, K-1)
-        self.pinvT = (Vt[:r].T / s[:r]) @ self.Ur  # pinv(X), (n, K-1)
+        self._s, self._Vt = s[:r], Vt[:r]
         self.X = X
 
-    def _kernels_f(self, alpha: np.ndarray) -> np.ndarray:
-        w = _gl_recursion(np.asarray(alpha, float).ravel(), self.n_terms)  # any real order
-        return sp_fft.rfft(w.T, n=self.nfft, axis=-1)
+    def kernel_rows(self, alpha) -> np.ndarray:
+        """``ψ(α_m, j)`` for ``j < n_terms``, one row per order (any real order)."""
+        a = np.asarray(alpha, float).ravel()
+        w = np.empty((a.size, self.n_terms))
+        w[:, 0] = 1.0
+        if self.n_terms > 1:  # ψ(a, j) = ψ(a, j−1)(j−1−a)/j
+            np.cumprod((self._jm1[None, :] - a[:, None]) * self._inv_j[None, :], axis=1, out=w[:, 1:])
+        return w
+
+    def convolve(self, kernels_f: np.ndarray, channels) -> np.ndarray:
+        """Rows ``k = 1 … K−1`` of ``x_i ∗ kernel`` for the FFT'd kernels ``(…, F)`` and channels ``(m,)``."""
+        y = sp_fft.irfft(self.Xf[channels] * kernels_f, n=self.nfft, axis=-1)
+        return y[..., self.H + 1 : self.H + self.K]
 
     def diff(self, alpha, channels=None) -> np.ndarray:
         """``Δ^α x_i[k]`` for ``k = 1 … K−1``, channel-major ``(m, K−1)``."""
-        alpha = np.asarray(alpha, float)
         ch = np.arange(self.n) if channels is None else np.asarray(channels)
-        y = sp_fft.irfft(self.Xf[ch] * self._kernels_f(alpha), n=self.nfft, axis=-1)
-        return y[:, self.H + 1 : self.H + self.K]
+        return self.convolve(sp_fft.rfft(self.kernel_rows(alpha), n=self.nfft, axis=-1), ch)
 
     def residual(self, d: np.ndarray) -> np.ndarray:
         """Residual of the least-squares fit of rows ``d`` (…, K−1) on the regressors."""
         return d - (d @ self.Ur.T) @ self.Ur
 
-    def rss(self, alpha, channels) -> np.ndarray:
-        r = self.residual(self.diff(alpha, channels))
-        return np.einsum("ik,ik->i", r, r)
-
-    def rss_grid(self, grid: np.ndarray) -> np.ndarray:
-        """RSS of every channel at every order of ``grid``, shape (G, n), in memory-bounded chunks."""
-        G = grid.size
-        Wf = self._kernels_f(grid)  # (G, F)
-        out = np.empty((G, self.n))
-        step = max(1, _CHUNK // (G * self.nfft))
-        for c0 in range(0, self.n, step):
-            c1 = min(self.n, c0 + step)
-            y = sp_fft.irfft(self.Xf[c0:c1, None, :] * Wf[None], n=self.nfft, axis=-1)
-            d = y[:, :, self.H + 1 : self.H + self.K]
-            r = self.residual(d)
-            out[:, c0:c1] = np.einsum("igk,igk->gi", r, r)
-        return out
-
     def coupling(self, D: np.ndarray) -> np.ndarray:
         """Minimum-norm least-squares ``A`` with rows ``D[i] ≈ A[i] · x[k−1]``; D is (n, K−1)."""
-        return D @ self.pinvT.T
+        return ((D @ self.Ur.T) / self._s) @ self._Vt
+
+
+class _Reduced:
+    """``RSS_i(α) = ‖S_i c(α)‖²`` for ``α ∈ [0, α_max]``, exact to rounding.
+
+    The GL kernels ``{ψ(α, ·) : 0 ≤ α ≤ α_max}`` span, to rounding, a space
+    of small dimension ``q`` (about 20 for ``α_max = 2.5``): an orthonormal
+    basis ``b_1 … b_q`` of it is taken from a rank-revealing (pivoted) QR
+    factorisation of the kernels at Chebyshev points.  Then ``Δ^α x_i = Σ_m c_m(α) (x_i ∗ b_m)`` with
+    ``c(α) = [b_m·ψ(α)]``, the regression residual is ``R_i c(α)`` with
+    ``R_i = P⊥[x_i ∗ b_1, …, x_i ∗ b_q]``, and the QR factorisation
+    ``R_i = Q_i S_i`` gives ``RSS_i(α) = ‖S_i c(α)‖²``.  Building it costs
+    ``q`` FFT convolutions per channel; every evaluation then costs ``O(q²)``.
+    """
+
+    def __init__(self, design: _Design, S: np.ndarray, nodes: np.ndarray, coeffs_at_nodes: np.ndarray):
+        # design: the regression (for exact differences); c(α) by barycentric interpolation
+        # between Chebyshev points, exact to rounding (c is entire in α and varies slowly)
+        self.design, self.S, self._nodes, self._cn = design, S, nodes, coeffs_at_nodes
+        w = (-1.0) ** np.arange(nodes.size)
+        w[[0, -1]] *= 0.5
+        self._w = w
+
+    def coeffs(self, alpha) -> np.ndarray:
+        a = np.asarray(alpha, float).ravel()
+        d = a[:, None] - self._nodes[None, :]
+        hit = d == 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            k = self._w / d
+            c = (k @ self._cn) / k.sum(axis=1)[:, None]
+        rows, cols = np.nonzero(hit)
+        c[rows] = self._cn[cols]
+        return c  # (m, q)
+
+    def rss(self, alpha, channels) -> np.ndarray:
+        y = np.einsum("mab,mb->ma", self.S[channels], self.coeffs(alpha))
+        return np.einsum("ma,ma->m", y, y)
+
+    def rss_grid(self, grid) -> np.ndarray:
+        y = np.einsum("iab,gb->gia", self.S, self.coeffs(grid))
+        return np.einsum("gia,gia->gi", y, y)  # (G, n)
+
+
+def _reduced(design: _Design, alpha_max: float, train: _Design | None = None):
+    """:class:`_Reduced` models of a window and, optionally, of its training part ``train``.
+
+    The training part (the first ``train.K`` samples, same history and memory)
+    reuses the convolutions of the window: they are causal, so its rows are
+    the first ``train.K − 1`` rows of the window's.
+    """
+    # Chebyshev points on [0, α_max]; enough of them that ψ(α, j) (entire in α, varying like
+    # j^{-α}) is interpolated far below rounding, and that the rank q stays well below their number
+    M = max(48, int(alpha_max * np.log(design.n_terms + 1)) + 32)
+    while True:
+        nodes = 0.5 * (1.0 - np.cos(np.pi * np.arange(M) / (M - 1))) * alpha_max
+        W = design.kernel_rows(nodes)
+        Q, Rq, _ = sla.qr(W.T, mode="economic", pivoting=True, check_finite=False)  # rank-revealing
+        d = np.abs(np.diag(Rq))
+        q = int(np.sum(d > _BASIS_TOL * d[0]))
+        if q <= M - 8 or M >= 1024:
+            break
+        M *= 2
+    basis = np.ascontiguousarray(Q[:, :q].T)
+    coeffs = W @ basis.T
+    Bf = sp_fft.rfft(basis, n=design.nfft, axis=-1)
+    n = design.n
+    S = np.empty((n, q, q))
+    S_tr = np.empty((n, q, q)) if train is not None else None
+    step = max(1, _CHUNK // (q * design.nfft))
+
+    def tri(E, d):
+        m, qq, k = E.shape
+        E2 = E.reshape(m * qq, k)  # a view: one large product instead of m small ones
+        R = (E2 - (E2 @ d.Ur.T) @ d.Ur).reshape(m, qq, k)
+        return np.linalg.qr(np.swapaxes(R, 1, 2), mode="r")
+
+    for c0 in range(0, n, step):
+        c1 = min(n, c0 + step)
+        E = design.convolve(Bf[None], np.arange(c0, c1)[:, None])  # (m, q, K−1)
+        S[c0:c1] = tri(E, design)
+        if train is not None:
+            S_tr[c0:c1] = tri(E[:, :, : train.K - 1], train)
+    if not np.all(np.isfinite(S)):
+        raise EstimationError("the residual sum of squares is not finite; the data overflow")
+    return (_Reduced(design, S, nodes, coeffs),
+            None if train is None else _Reduced(train, S_tr, nodes, coeffs))
 
 
 # --------------------------------------------------------------------------- profile search
@@ -258,7 +349,11 @@ class _Design:
 
 @dataclass(frozen=True)
 class ProfileAlpha:
-    """Result of :func:`profile_alpha` (all arrays of shape (n,) unless stated)."""
+    """Result of :func:`profile_alpha` (all arrays of shape (n,) unless stated).
+
+    ``rss`` is the exact RSS at ``alpha``; ``rss_grid`` the reduced-model RSS
+    on ``grid``; ``ci`` the profile-likelihood interval (hull of the set).
+    """
 
     alpha: np.ndarray
     rss: np.ndarray
@@ -330,115 +425,149 @@ def _brent_bounded(f, a, b, xf, fx, w, fw, v, fv, xatol: float, maxiter: int = 1
 
 
 def _illinois(g, left, right, gl, gr, xtol: float, maxiter: int = 60):
-    """Vectorised Illinois (modified false position) root of ``g`` in brackets ``[left, right]``."""
+    """Vectorised Illinois (modified false position) roots of ``g`` in brackets ``[left, right]``.
+
+    ``g(x, idx)`` evaluates the problems ``idx`` at once.  A problem is done
+    when its bracket is shorter than ``xtol`` or when ``|g(x)|`` is below
+    ``xtol`` times the secant slope of its bracket (the next step would be
+    shorter than ``xtol``).
+    """
     left, right, gl, gr = (np.array(t, float) for t in (left, right, gl, gr))
+    root = 0.5 * (left + right)
     last = np.zeros(left.size, int)
+    active = right - left > xtol
     for _ in range(maxiter):
-        act = np.flatnonzero(right - left > xtol)
-        if act.size == 0:
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
             break
-        L, R, GL, GR = left[act], right[act], gl[act], gr[act]
-        xr = (L * GR - R * GL) / (GR - GL)
-        xr = np.clip(xr, L, R)  # guards rounding only: the bracket is kept
-        gx = g(xr, act)
+        L, R, GL, GR = left[idx], right[idx], gl[idx], gr[idx]
+        xr = np.clip((L * GR - R * GL) / (GR - GL), L, R)
+        gx = g(xr, idx)
+        conv = np.abs(gx) <= xtol * np.abs(GR - GL) / (R - L)
+        root[idx[conv]] = xr[conv]
+        active[idx[conv]] = False
         same_left = np.sign(gx) == np.sign(GL)
-        lst = last[act]
-        left[act] = np.where(same_left, xr, L)
-        gl[act] = np.where(same_left, gx, np.where(lst == -1, GL / 2, GL))
-        right[act] = np.where(same_left, R, xr)
-        gr[act] = np.where(same_left, np.where(lst == 1, GR / 2, GR), gx)
-        last[act] = np.where(same_left, 1, -1)
-        hit = gx == 0
-        left[act[hit]] = right[act[hit]] = xr[hit]
-    return 0.5 * (left + right)
+        lst = last[idx]
+        left[idx] = np.where(same_left, xr, L)
+        gl[idx] = np.where(same_left, gx, np.where(lst == -1, GL / 2, GL))
+        right[idx] = np.where(same_left, R, xr)
+        gr[idx] = np.where(same_left, np.where(lst == 1, GR / 2, GR), gx)
+        last[idx] = np.where(same_left, 1, -1)
+        short = active & (right - left <= xtol)
+        root[short] = 0.5 * (left[short] + right[short])
+        active &= ~short
+    return root
 
 
-def _profile(design: _Design, alpha_max: float, grid_step: float, xtol: float,
-             ci: bool, level: float, ci_xtol: float) -> ProfileAlpha:
+def _profile(red: _Reduced, alpha_max: float, grid_step: float, xtol: float,
+             ci: bool, level: float, ci_xtol: float):
+    """Profile search on a reduced model; returns the :class:`ProfileAlpha` and ``Δ^α̂ x`` (exact)."""
+    design = red.design
     n = design.n
     G = max(3, int(np.ceil(alpha_max / grid_step)) + 1)
     grid = np.linspace(0.0, alpha_max, G)
-    R = design.rss_grid(grid)  # (G, n)
-    if not np.all(np.isfinite(R)):
-        raise EstimationError("the residual sum of squares is not finite; the data overflow")
-    ch = np.arange(n)
-    g0 = np.argmin(R, axis=0)
+    R = red.rss_grid(grid)  # (G, n)
+    # every local minimum of the grid is refined (the profile can have two basins)
+    is_min = np.zeros(R.shape, bool)
+    is_min[0] = R[0] < R[1]
+    is_min[-1] = R[-1] < R[-2]
+    is_min[1:-1] = (R[1:-1] <= R[:-2]) & (R[1:-1] < R[2:])
+    is_min[np.argmin(R, axis=0), np.arange(n)] = True
+    g0, ch = np.nonzero(is_min)
     lo, hi = np.maximum(g0 - 1, 0), np.minimum(g0 + 1, G - 1)
-    # seed Brent with the grid minimum and its two neighbours (or the next one inwards)
+    # Brent starts from the grid point and its two neighbours (or the next one inwards)
     nb1 = np.where(g0 == 0, 1, np.where(g0 == G - 1, G - 2, np.where(R[lo, ch] <= R[hi, ch], lo, hi)))
     nb2 = np.where(g0 == 0, 2, np.where(g0 == G - 1, G - 3, np.where(nb1 == lo, hi, lo)))
 
     def f(a, idx):
-        return design.rss(a, idx)
+        return red.rss(a, ch[idx])
 
-    alpha, rss = _brent_bounded(f, grid[lo], grid[hi], grid[g0], R[g0, ch], grid[nb1], R[nb1, ch],
-                                grid[nb2], R[nb2, ch], xatol=xtol)
+    a_all, f_all = _brent_bounded(f, grid[lo], grid[hi], grid[g0], R[g0, ch], grid[nb1], R[nb1, ch],
+                                  grid[nb2], R[nb2, ch], xatol=xtol)
+    best = np.lexsort((f_all, ch))  # by channel, then by RSS
+    first = best[np.r_[True, ch[best][1:] != ch[best][:-1]]]
+    alpha, rss_red = a_all[first], f_all[first]
     at_bound = (alpha <= 0.0) | (alpha >= alpha_max)
     N = design.K - 1
     interval = None
     if ci:
         crit = stats.chi2.ppf(level, 1)
-        interval = _profile_ci(design, grid, R, alpha, rss, N, crit, alpha_max, ci_xtol)
+        interval = _profile_ci(red, grid, R, alpha, rss_red, N, crit, alpha_max, ci_xtol, a_all, f_all, ch)
+    D = design.diff(alpha)  # exact, for A and the reported RSS
+    r = design.residual(D)
+    rss = np.einsum("ik,ik->i", r, r)
     for arr in (alpha, rss, at_bound, grid, R):
         arr.setflags(write=False)
-    return ProfileAlpha(alpha, rss, interval, at_bound, grid, R, design.rank, N)
+    return ProfileAlpha(alpha, rss, interval, at_bound, grid, R, design.rank, N), D
 
 
-def _profile_ci(design, grid, R, alpha, rss, N, crit, alpha_max, xtol):
-    """Profile-likelihood interval ``{α : N log(RSS(α)/RSS(α̂)) ≤ crit}`` per channel."""
+def _profile_ci(red, grid, R, alpha, rss, N, crit, alpha_max, xtol, pts_a, pts_f, pts_ch):
+    """Profile-likelihood interval for every channel.
+
+    The likelihood-ratio set ``{α : N log(RSS(α)/RSS(α̂)) ≤ crit}`` may have
+    two pieces when the profile has two basins; the interval returned is its
+    hull, from the leftmost to the rightmost point found inside (grid points,
+    α̂ and the refined local minima ``pts_*``).  Each end is the root of the
+    signed root deviance ``h(α) = √(N log(RSS(α)/RSS(α̂))) − √crit`` (close to
+    linear in ``α``, so false position converges in a few steps) between that
+    point and the grid point beyond it; it is ``0`` or ``alpha_max`` when the
+    set reaches the end of the search range.
+    """
     n = alpha.size
-    gg = N * np.log(R / rss) - crit  # (G, n), >= -crit everywhere
-    below = grid[:, None] < alpha[None, :]
-    above = grid[:, None] > alpha[None, :]
-    out = np.empty((n, 2))
-    # lower end: last grid point below alpha with g >= 0 brackets the crossing
-    cand_lo = below & (gg >= 0)
-    has_lo = cand_lo.any(axis=0)
-    i_lo = np.where(has_lo, grid.size - 1 - np.argmax(cand_lo[::-1], axis=0), 0)
-    cand_hi = above & (gg >= 0)
-    has_hi = cand_hi.any(axis=0)
-    i_hi = np.where(has_hi, np.argmax(cand_hi, axis=0), grid.size - 1)
-    out[:, 0] = 0.0
-    out[:, 1] = alpha_max
-    idx_lo, idx_hi = np.flatnonzero(has_lo), np.flatnonzero(has_hi)
-    ch = np.concatenate([idx_lo, idx_hi])
-    if ch.size:
-        ch_ = np.arange(n)
-        # lower: [grid[i], min(grid[i+1], alpha)], g(grid[i]) >= 0 > g(right)
-        l_lo = grid[i_lo[idx_lo]]
-        nxt = np.minimum(i_lo[idx_lo] + 1, grid.size - 1)
-        r_lo = np.where(grid[nxt] < alpha[idx_lo], grid[nxt], alpha[idx_lo])
-        gr_lo = np.where(grid[nxt] < alpha[idx_lo], gg[nxt, ch_[idx_lo]], -crit)
-        # upper: [max(grid[i-1], alpha), grid[i]]
-        r_hi = grid[i_hi[idx_hi]]
-        prv = np.maximum(i_hi[idx_hi] - 1, 0)
-        l_hi = np.where(grid[prv] > alpha[idx_hi], grid[prv], alpha[idx_hi])
-        gl_hi = np.where(grid[prv] > alpha[idx_hi], gg[prv, ch_[idx_hi]], -crit)
-        left = np.concatenate([l_lo, l_hi])
-        right = np.concatenate([r_lo, r_hi])
-        gl = np.concatenate([gg[i_lo[idx_lo], idx_lo], gl_hi])
-        gr = np.concatenate([gr_lo, gg[i_hi[idx_hi], idx_hi]])
+    z = np.sqrt(crit)
+    G = grid.size
+    hg = np.sqrt(np.maximum(N * np.log(R / rss), 0.0)) - z  # (G, n)
+    hp = np.sqrt(np.maximum(N * np.log(pts_f / rss[pts_ch]), 0.0)) - z
+    # inside points: grid points and refined minima (α̂ among them) with h < 0
+    cand_a = np.concatenate([np.repeat(grid, n), pts_a])
+    cand_c = np.concatenate([np.tile(np.arange(n), G), pts_ch])
+    cand_h = np.concatenate([hg.ravel(), hp])
+    ins = np.flatnonzero(cand_h < 0)
+    order = ins[np.lexsort((cand_a[ins], cand_c[ins]))]  # by channel, then by α
+    c_sorted = cand_c[order]
+    first = order[np.r_[True, c_sorted[1:] != c_sorted[:-1]]]
+    last = order[np.r_[c_sorted[1:] != c_sorted[:-1], True]]
+    p_lo, h_lo = np.empty(n), np.empty(n)
+    p_hi, h_hi = np.empty(n), np.empty(n)
+    p_lo[cand_c[first]], h_lo[cand_c[first]] = cand_a[first], cand_h[first]
+    p_hi[cand_c[last]], h_hi[cand_c[last]] = cand_a[last], cand_h[last]
+    out = np.column_stack([np.zeros(n), np.full(n, alpha_max)])
+    probs = []  # (channels, left, right, h_left, h_right, column)
+    lo_ch = np.flatnonzero(p_lo > 0)
+    if lo_ch.size:
+        i = np.searchsorted(grid, p_lo[lo_ch]) - 1  # grid point just below, outside the set
+        probs.append((lo_ch, grid[i], p_lo[lo_ch], hg[i, lo_ch], h_lo[lo_ch], 0))
+    hi_ch = np.flatnonzero(p_hi < alpha_max)
+    if hi_ch.size:
+        i = np.searchsorted(grid, p_hi[hi_ch], side="right")  # grid point just above
+        probs.append((hi_ch, p_hi[hi_ch], grid[i], h_hi[hi_ch], hg[i, hi_ch], 1))
+    if probs:
+        ch = np.concatenate([p[0] for p in probs])
         base = rss[ch]
 
-        def g(a, idx):
-            return N * np.log(design.rss(a, ch[idx]) / base[idx]) - crit
+        def h(a, idx):
+            return np.sqrt(np.maximum(N * np.log(red.rss(a, ch[idx]) / base[idx]), 0.0)) - z
 
-        roots = _illinois(g, left, right, gl, gr, xtol)
-        out[idx_lo, 0] = roots[: idx_lo.size]
-        out[idx_hi, 1] = roots[idx_lo.size :]
+        roots = _illinois(h, *(np.concatenate([p[k] for p in probs]) for k in range(1, 5)), xtol)
+        k0 = 0
+        for chs, *_, col in probs:
+            out[chs, col] = roots[k0 : k0 + chs.size]
+            k0 += chs.size
     return out
 
 
 def profile_alpha(x, *, alpha_max: float = DEFAULT_ALPHA_MAX, memory=None, history=None,
-                  ci: bool = True, level: float = 0.95, grid_step: float = 0.1,
-                  xtol: float = 1e-6, ci_xtol: float = 1e-4) -> ProfileAlpha:
+                  ci: bool = True, level: float = 0.95, grid_step: float = _GRID_STEP,
+                  xtol: float = _XTOL, ci_xtol: float = _CI_XTOL) -> ProfileAlpha:
     """Profile-likelihood orders ``α̂_i = argmin_{α ∈ [0, α_max]} RSS_i(α)``.
 
     ``RSS_i(α) = min_a Σ_{k=1}^{K−1} (Δ^α x_i[k] − a·x[k−1])²`` — the
     conditional Gaussian likelihood of ``Δ^α x[k] = A x[k−1] + e[k]``,
-    profiled over ``A``.  The search is a grid of step ``grid_step`` over
-    ``[0, α_max]`` for all channels at once, refined by a vectorised bounded
-    Brent search in the grid cell pair around each channel's minimum.
+    profiled over ``A``.  ``RSS_i`` is evaluated through the reduced model of
+    :class:`_Reduced` (exact to rounding) on a grid of step ``grid_step`` over
+    ``[0, α_max]``, refined by a vectorised bounded Brent search from every
+    local minimum of the grid (the profile can have two basins on short
+    windows); the best refined minimum is returned, with its exact RSS.
 
     Parameters
     ----------
@@ -468,7 +597,7 @@ def profile_alpha(x, *, alpha_max: float = DEFAULT_ALPHA_MAX, memory=None, histo
     _check_rows(K, n)
     alpha_max = _check_alpha_max(alpha_max)
     design = _Design(x, _check_history(history, n), _check_memory(memory, None))
-    return _profile(design, alpha_max, grid_step, xtol, ci, level, ci_xtol)
+    return _profile(_reduced(design, alpha_max)[0], alpha_max, grid_step, xtol, ci, level, ci_xtol)[0]
 
 
 def _check_alpha_max(alpha_max) -> float:
@@ -522,6 +651,69 @@ def heuristic_B(A, n_inputs: int | None = None, threshold: float = 0.01, tol: fl
     return Bf[:, cols[:p]].copy()
 
 
+def _admm_rows(AtbM, rhoM, rho, kappa, c0, reltol, max_iter):
+    """Lasso ADMM for the rows of ``AtbM = (M Bᵀ y_t)_t``; returns each row's z and iteration count."""
+    T, p = AtbM.shape
+    out = np.zeros((T, p))
+    iters = np.full(T, max_iter)
+    # The rows iterate in blocks of `block` iterations without tests; the norms
+    # of every iteration are kept, and after the block each row's first
+    # iteration that meets its stopping rule is found and its z taken from the
+    # block.  Rows are independent, so iterating a finished row further changes
+    # nothing else; finished rows are dropped from the work arrays between blocks.
+    block = _ADMM_BLOCK
+    idx = np.arange(T)
+    buf = np.zeros((4, T, p))  # x − z, z − z_old, x, w
+    zb = np.zeros((block + 1, T, p))  # z of the block's iterations; zb[0]: before the block
+    nrm = np.empty((block, 4, T))
+    nz = np.empty((block, T))
+    t = np.empty((T, p))
+    c = np.empty((T, p))
+    k0 = 0
+    while k0 < max_iter and idx.size:
+        nb = min(block, max_iter - k0)
+        xz, dz, x, w = buf
+        for b in range(nb):
+            zold, z = zb[b], zb[b + 1]
+            np.subtract(zold, w, out=t)
+            np.matmul(t, rhoM, out=x)
+            x += AtbM
+            np.add(x, w, out=t)  # v = x + w
+            np.clip(t, -kappa, kappa, out=c)
+            np.subtract(t, c, out=z)  # S_κ(v) = v − clip(v, −κ, κ)
+            np.subtract(z, zold, out=dz)
+            np.subtract(x, z, out=xz)
+            w += xz
+            np.einsum("ktp,ktp->kt", buf, buf, out=nrm[b])
+            np.einsum("tp,tp->t", z, z, out=nz[b])
+        nr = np.sqrt(nrm[:nb])
+        ok = ((nr[:, 0] < c0 + reltol * np.maximum(nr[:, 2], np.sqrt(nz[:nb])))
+              & (rho * nr[:, 1] < c0 + reltol * (rho * nr[:, 3])))  # (nb, T)
+        fin = ok.any(axis=0)
+        first = np.argmax(ok, axis=0)
+        rows = np.flatnonzero(fin)
+        out[idx[rows]] = zb[first[rows] + 1, rows]
+        iters[idx[rows]] = k0 + first[rows] + 1
+        k0 += nb
+        keep = ~fin
+        if k0 >= max_iter:
+            out[idx[keep]] = zb[nb, keep]
+            break
+        if rows.size:  # drop the finished rows; the state is (w, z)
+            idx, AtbM = idx[keep], AtbM[keep]
+            buf = np.ascontiguousarray(buf[:, keep])
+            z_last = zb[nb, keep]
+            zb = np.empty((block + 1, idx.size, p))
+            zb[0] = z_last
+            nrm = np.empty((block, 4, idx.size))
+            nz = np.empty((block, idx.size))
+            t = np.empty((idx.size, p))
+            c = np.empty((idx.size, p))
+        else:
+            zb[0] = zb[nb]
+    return out, iters
+
+
 def lasso_admm(Y, B, lam: float = 0.5, *, rho: float | None = None, max_iter: int = 100,
                abstol: float = 1e-4, reltol: float = 1e-2, return_iterations: bool = False):
     """Batched lasso ``min_u ½‖y_t − B u‖² + λ‖u‖₁`` for every row ``y_t`` of ``Y``, by ADMM.
@@ -531,7 +723,7 @@ def lasso_admm(Y, B, lam: float = 0.5, *, rho: float | None = None, max_iter: in
     ``z ← S_{λ/ρ}(x + w)``, ``w ← w + x − z``, stopped per row when
     ``‖x − z‖ < √p·abstol + reltol·max(‖x‖, ‖z‖)`` and
     ``‖ρ(z − z_old)‖ < √p·abstol + reltol·‖ρw‖``; the row's ``z`` is returned.
-    All rows iterate together; a row leaves the batch at its own stopping
+    The rows iterate together (in batches of 512); a row leaves at its own stopping
     iteration, so the result equals the one-row-at-a-time loop.
 
     Parameters
@@ -571,43 +763,23 @@ def lasso_admm(Y, B, lam: float = 0.5, *, rho: float | None = None, max_iter: in
     Minv = 0.5 * (Minv + Minv.T)
     kappa = lam / rho
     c0 = np.sqrt(p) * abstol
-    out = np.zeros((T, p))
-    iters = np.full(T, max_iter)
-    act = np.arange(T)
-    Atb = Y @ B
-    z = np.zeros((T, p))
-    w = np.zeros((T, p))
-    for k in range(max_iter):
-        x = (Atb + rho * (z - w)) @ Minv
-        zold = z
-        v = x + w
-        z = np.maximum(0.0, v - kappa) - np.maximum(0.0, -v - kappa)
-        w = w + (x - z)
-        r = np.sqrt(np.einsum("ij,ij->i", x - z, x - z))
-        dz = rho * (z - zold)
-        s = np.sqrt(np.einsum("ij,ij->i", dz, dz))
-        eps_pri = c0 + reltol * np.sqrt(np.maximum(np.einsum("ij,ij->i", x, x), np.einsum("ij,ij->i", z, z)))
-        rw = rho * w
-        eps_dual = c0 + reltol * np.sqrt(np.einsum("ij,ij->i", rw, rw))
-        done = (r < eps_pri) & (s < eps_dual)
-        if done.any():
-            out[act[done]] = z[done]
-            iters[act[done]] = k + 1
-            keep = ~done
-            act, z, w, Atb = act[keep], z[keep], w[keep], Atb[keep]
-            if act.size == 0:
-                break
-    out[act] = z
+    AtbM = (Y @ B) @ Minv  # M Bᵀy, so that x = M Bᵀy + ρ M (z − w)
+    out = np.empty((T, p))
+    iters = np.empty(T, int)
+    for r0 in range(0, T, _ADMM_ROWS):  # rows are independent; small batches stay in cache
+        r1 = min(T, r0 + _ADMM_ROWS)
+        out[r0:r1], iters[r0:r1] = _admm_rows(AtbM[r0:r1], rho * Minv, rho, kappa, c0, reltol, max_iter)
     return (out, iters) if return_iterations else out
 
 
 # --------------------------------------------------------------------------- window fit
 
 
-def _frozen(a):
+def _frozen(a, dtype=None):
+    """A read-only copy of ``a`` (None stays None)."""
     if a is None:
         return None
-    a = np.array(a)
+    a = np.array(a, dtype=dtype)
     a.setflags(write=False)
     return a
 
@@ -692,17 +864,15 @@ class WindowFit:
         return self.alpha.size
 
 
-def _fit_alpha_A(x, history, estimator, memory, alpha_max, ci, level):
-    """α (by the chosen estimator) and the least-squares A for one window."""
-    design = _Design(x, history, memory)
+def _alpha_A(design, red, x, estimator, alpha_max, ci, level):
+    """α (by the chosen estimator), ``Δ^α x`` and the least-squares A for one window."""
     if estimator == "profile":
-        prof = _profile(design, alpha_max, 0.1, 1e-6, ci, level, 1e-4)
+        prof, D = _profile(red, alpha_max, _GRID_STEP, _XTOL, ci, level, _CI_XTOL)
         alpha, ci_arr, at_bound = np.array(prof.alpha), prof.ci, np.array(prof.at_bound)
     else:
         alpha, ci_arr, at_bound = haar_alpha(x), None, np.zeros(x.shape[1], bool)
-    D = design.diff(alpha)  # (n, K-1)
-    A = design.coupling(D)
-    return design, alpha, A, D, ci_arr, at_bound
+        D = design.diff(alpha)  # (n, K-1)
+    return alpha, design.coupling(D), D, ci_arr, at_bound
 
 
 def fit_window(x, *, estimator: str = "profile", memory=None, history=None,
@@ -771,8 +941,18 @@ def fit_window(x, *, estimator: str = "profile", memory=None, history=None,
     if not 0 <= holdout < 1:
         raise EstimationError(f"holdout must be in [0, 1), got {holdout!r}")
 
-    design, alpha, A, D, ci_arr, at_bound = _fit_alpha_A(
-        x, history, estimator, mem, amax, ci and estimator == "profile", level)
+    K_tr = int(np.floor(K * (1.0 - holdout)))
+    if holdout > 0 and (K - K_tr < 1 or K_tr - 1 < n + 1):
+        raise EstimationError(
+            f"holdout={holdout} leaves {K_tr} training and {K - K_tr} test samples for {n} "
+            f"channels; at least {n + 2} training samples are needed (use holdout=0 or a longer window)")
+    design = _Design(x, history, mem)
+    train = _Design(x[:K_tr], history, mem) if holdout > 0 else None
+    red = red_tr = None
+    if estimator == "profile":
+        red, red_tr = _reduced(design, amax, train)
+    alpha, A, D, ci_arr, at_bound = _alpha_A(design, red, x, estimator, amax, ci and estimator == "profile",
+                                             level)
 
     U_in = B_used = None
     if B is not None and not unknown_inputs:
@@ -795,13 +975,8 @@ def fit_window(x, *, estimator: str = "profile", memory=None, history=None,
     r2 = 1.0 - rss / ss
 
     rel_p = rel_v = None
-    K_tr = int(np.floor(K * (1.0 - holdout)))
     if holdout > 0:
-        if K - K_tr < 1 or K_tr - 1 < n + 1:
-            raise EstimationError(
-                f"holdout={holdout} leaves {K_tr} training and {K - K_tr} test samples for {n} "
-                f"channels; at least {n + 2} training samples are needed (use holdout=0 or a longer window)")
-        rel_p, rel_v = _holdout_errors(x, history, estimator, mem, amax, level, K_tr, design)
+        rel_p, rel_v = _holdout_errors(x, estimator, amax, level, design, train, red_tr)
 
     return WindowFit(alpha=alpha, A=A, A_plus_diag_alpha=A + np.diag(alpha), alpha_ci=ci_arr,
                      alpha_at_bound=at_bound, u=U_in, B=B_used, r2=r2,
@@ -810,17 +985,18 @@ def fit_window(x, *, estimator: str = "profile", memory=None, history=None,
                      memory=mem, alpha_max=amax, n_samples=K)
 
 
-def _holdout_errors(x, history, estimator, mem, amax, level, K_tr, design):
+def _holdout_errors(x, estimator, amax, level, design, train, red_tr):
     """One-step errors on ``x[K_tr:]`` of the model fitted on ``x[:K_tr]``, vs persistence and VAR(1)."""
+    K_tr = train.K
     try:
-        tr, alpha, A, _, _, _ = _fit_alpha_A(x[:K_tr], history, estimator, mem, amax, False, level)
+        alpha, A, _, _, _ = _alpha_A(train, red_tr, x[:K_tr], estimator, amax, False, level)
     except EstimationError as exc:
         raise EstimationError(f"in the training part of the holdout split: {exc}", exc.channels) from None
-    D = design.diff(alpha)[:, K_tr - 1 :]  # Δ^α x[k], k = K_tr … K−1
+    D = design.diff(alpha)[:, K_tr - 1 :]  # Δ^α x[k], k = K_tr … K−1, with every earlier sample
     Xp = x[K_tr - 1 : -1]  # x[k−1]
     e_model = D - A @ Xp.T
     e_pers = (x[K_tr:] - Xp).T
-    A_var = np.linalg.lstsq(tr.X, x[1:K_tr], rcond=None)[0].T
+    A_var = np.linalg.lstsq(train.X, x[1:K_tr], rcond=None)[0].T
     e_var = (x[K_tr:] - Xp @ A_var.T).T
     nm = np.linalg.norm(e_model)
     with np.errstate(divide="ignore"):

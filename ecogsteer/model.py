@@ -24,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 from scipy import fft as sp_fft
 
 from .fractional import as_orders, gl_weights
@@ -211,13 +212,6 @@ def _memory_weights(loop: MemoryLoop, n_lags: int) -> list[np.ndarray]:
     return out
 
 
-def _apply_L(L, y, out):
-    if L is None:
-        out += y
-    else:
-        out += np.einsum("ij,tj...->ti...", L, y)
-
-
 def propagate(loop: MemoryLoop, x0, forcing=None, horizon: int | None = None,
               memory=None, method: str = "auto") -> np.ndarray:
     """Run ``x[k+1] = A x[k] + f[k] − Σ_{j=0}^{min(k,J)} M_j x[k−j]`` from ``x[0] = x0``.
@@ -235,9 +229,11 @@ def propagate(loop: MemoryLoop, x0, forcing=None, horizon: int | None = None,
     memory : None, "full" or int
         Keep lags ``j = 0 … J`` of the memory sum.
     method : {"auto", "fft", "direct"}
-        ``"fft"``: online divide-and-conquer FFT convolution, ``O(T log² T)``.
-        ``"direct"``: the plain ``O(T²)`` loop (reference).  ``"auto"`` picks
-        direct for short memory.
+        ``"fft"``: the fast path, an online (divide-and-conquer) convolution of
+        the memory term in which every block product is done either by FFT or
+        as a Toeplitz matrix product (BLAS), whichever is cheaper for its size:
+        ``O(T log² T)`` for long horizons.  ``"direct"``: the plain ``O(T²)``
+        loop (reference).  ``"auto"`` picks direct for short memory.
 
     Returns
     -------
@@ -256,7 +252,10 @@ def propagate(loop: MemoryLoop, x0, forcing=None, horizon: int | None = None,
     if forcing is None:
         if horizon is None:
             raise ValueError("give either forcing or horizon")
-        F = np.zeros((int(horizon), n, m))
+        T = int(horizon)
+        if T < 0:
+            raise ValueError(f"horizon must be >= 0, got {horizon}")
+        F = None
     else:
         F = np.asarray(forcing, dtype=float)
         if F.ndim == 2 and vector:
@@ -267,7 +266,7 @@ def propagate(loop: MemoryLoop, x0, forcing=None, horizon: int | None = None,
             raise ValueError(f"forcing has {F.shape[0]} steps, horizon is {horizon}")
         if not np.all(np.isfinite(F)):
             raise ValueError("forcing contains non-finite values")
-    T = F.shape[0]
+        T = F.shape[0]
     X = np.empty((T + 1, n, m))
     X[0] = X0
     if T:
@@ -279,7 +278,7 @@ def propagate(loop: MemoryLoop, x0, forcing=None, horizon: int | None = None,
         if method not in ("direct", "fft"):
             raise ValueError(f"method must be 'auto', 'fft' or 'direct', got {method!r}")
         with np.errstate(over="ignore", invalid="ignore"):
-            (_propagate_direct if method == "direct" else _propagate_fft)(loop, X, F, n_lags)
+            (_propagate_direct if method == "direct" else _propagate_fast)(loop, X, F, n_lags)
         if not np.all(np.isfinite(X)):
             k = int(np.argmax(~np.all(np.isfinite(X.reshape(T + 1, -1)), axis=1)))
             raise DivergenceError(
@@ -289,57 +288,197 @@ def propagate(loop: MemoryLoop, x0, forcing=None, horizon: int | None = None,
 
 
 def _propagate_direct(loop, X, F, n_lags):
+    # the reference: every step sums its whole (kept) past explicitly
     W = _memory_weights(loop, n_lags)
     A = loop.A
-    T = F.shape[0]
+    T = X.shape[0] - 1
     for k in range(T):
         lo = max(0, k - n_lags + 1)
         past = X[lo : k + 1][::-1]  # x[k-j], j = 0 … k-lo
-        acc = A @ X[k] + F[k]
+        acc = A @ X[k]
+        if F is not None:
+            acc += F[k]
         for t, w in zip(loop.terms, W):
             c = np.einsum("jn,jnm->nm", w[: k - lo + 1], past)
             acc -= c if t.L is None else t.L @ c
         X[k + 1] = acc
 
 
-def _propagate_fft(loop, X, F, n_lags):
-    W = _memory_weights(loop, n_lags)
-    T = F.shape[0]
-    n = loop.n
-    # Ã_0 = A − M_0 takes the lag-0 term; mem[k] collects lags >= 1.
-    A0 = loop.A - loop.kernels(1)[0]
-    mem = np.zeros_like(F)
+def _lag_channels(loop, n_lags, T):
+    """Memory convolution channels ``[(L, w)]``: ``w[j]`` weighs lag ``j`` (``w[0] = 0``).
 
-    def leaf(lo, hi):
+    ``w`` has ``T + 1`` rows, zero from lag ``n_lags`` on, so any block of lags
+    can be sliced without bounds checks.  Terms with ``L = I`` act through the
+    same diagonal convolution and are summed into one channel; every matrix
+    term keeps its own (its ``L`` is applied after the convolution).
+    """
+    diag, mats = None, []
+    for t, w in zip(loop.terms, _memory_weights(loop, n_lags)):
+        ext = np.zeros((T + 1, loop.n))
+        ext[1:n_lags] = w[1:]
+        if t.L is not None:
+            mats.append((t.L, ext))
+        elif diag is None:
+            diag = ext
+        else:
+            diag += ext
+    return ([(None, diag)] if diag is not None else []) + mats
+
+
+# Rough single-core costs (seconds) that choose FFT or BLAS for each block product.
+_GEMM_PER_FMA = 7e-11      # Toeplitz block times a block of states (BLAS, per multiply-add)
+_GEMV_PER_ENTRY = 4e-10    # floor per Toeplitz entry when the state is narrow (memory bound)
+_BUILD_PER_ENTRY = 5e-10   # writing one Toeplitz entry
+_FFT_PER_POINT = 6e-9      # one real FFT, per transformed sample and channel
+_FFT_PER_POINT_WIDE = 1.3e-8  # the same when n·m is large (cache misses)
+_CALL_OVERHEAD = 3e-5
+_TOEPLITZ_CACHE = 2 ** 21  # entries of one reusable Toeplitz block kept for the whole run
+_TOEPLITZ_CHUNK = 2 ** 22  # entries of one Toeplitz block built at a time
+_LEAF_WIDE = 8             # leaf length when n·m >= _WIDE (short in-leaf sums)
+_WIDE = 2048
+
+
+class _BlockProducts:
+    """Contributions of a block of past states to a later block of memory sums.
+
+    For a merge of the divide-and-conquer, inputs ``x[s0 … mid−1]`` and outputs
+    ``k = mid … out_hi−1`` (``h_out <= h_in``): ``c[k] += Σ_s w[k − s] ∘ x[s]``
+    for every channel.  The lags involved are ``1 … out_hi−1−s0``; the product
+    is done either
+
+    * as an FFT convolution of length ``N >= h_in + h_out`` (the circular
+      wrap-around only touches outputs that are not used), the kernel spectra
+      cached per block shape, or
+    * as a batched BLAS product with the explicit Toeplitz blocks
+      ``T_i[t, s] = w_i[h_in + t − s]``, one per row ``i``, stored with their
+      rows reversed (so that each row is a contiguous window of the reversed
+      kernel) and cached per ``h_in`` when small;
+
+    whichever the cost model says is cheaper for the block shape.  The sums are
+    kept as ``acc[r][i, T−1−k, :]`` (row-major, time reversed), the layout in
+    which a reversed-row Toeplitz product adds contiguously.
+    """
+
+    def __init__(self, chans, n, m, T, merge="auto"):
+        self.chans, self.n, self.m, self.T, self.merge = chans, n, m, T, merge
+        self._spectra, self._toeplitz, self._buffers = {}, {}, {}
+
+    def _use_fft(self, h_in, h_out, N):
+        if self.merge != "auto":
+            return self.merge == "fft"
+        n, m, nch = self.n, self.m, len(self.chans)
+        e = n * h_in * h_out
+        gemm = nch * (e * max(_GEMV_PER_ENTRY, _GEMM_PER_FMA * m)
+                      + (0.0 if n * h_in * h_in <= _TOEPLITZ_CACHE else _BUILD_PER_ENTRY * e))
+        per = _FFT_PER_POINT_WIDE if n * m > 4096 else _FFT_PER_POINT
+        fft = N * n * m * per * (1 + nch)
+        return fft + _CALL_OVERHEAD < gemm
+
+    def add(self, X, acc, s0, mid, out_hi):
+        h_in, h_out = mid - s0, out_hi - mid
+        lo_r, hi_r = self.T - out_hi, self.T - mid  # reversed-time slots of the outputs
+        N = sp_fft.next_fast_len(h_in + h_out, real=True)
+        if self._use_fft(h_in, h_out, N):
+            Xh = sp_fft.rfft(X[s0:mid], n=N, axis=0)
+            for c, ((_, w), C) in enumerate(zip(self.chans, acc)):
+                key = (c, h_in, h_out)
+                Kh = self._spectra.get(key)
+                if Kh is None:
+                    Kh = self._spectra[key] = sp_fft.rfft(w[: h_in + h_out], n=N, axis=0)[:, :, None]
+                y = sp_fft.irfft(Xh * Kh, n=N, axis=0, overwrite_x=True)[h_in : h_in + h_out]
+                if C is None:
+                    X[mid + 1 : out_hi + 1] -= y
+                else:
+                    C[:, lo_r:hi_r] += y[::-1].transpose(1, 0, 2)
+            return
+        Xt = X[s0:mid].transpose(1, 0, 2)  # (n, h_in, m), a BLAS-compatible view
+        cache = self.n * h_in * h_in <= _TOEPLITZ_CACHE
+        step = self.n if cache else max(1, _TOEPLITZ_CHUNK // (h_in * h_out))
+        for c, ((_, w), C) in enumerate(zip(self.chans, acc)):
+            for r0 in range(0, self.n, step):
+                r1 = min(self.n, r0 + step)
+                Tr = self._block(c, w, h_in, h_out, r0, r1, cache)
+                out = self._buffer("out", (r1 - r0, h_out, self.m))
+                np.matmul(Tr, Xt[r0:r1], out=out)  # rows in reverse time order
+                if C is None:
+                    X[mid + 1 : out_hi + 1, r0:r1] -= out[:, ::-1].transpose(1, 0, 2)
+                else:
+                    C[r0:r1, lo_r:hi_r] += out
+
+    def _buffer(self, name, shape):
+        # work arrays are reused: a fresh large allocation costs a page fault per 4 kB
+        size = int(np.prod(shape))
+        buf = self._buffers.get(name)
+        if buf is None or buf.size < size:
+            buf = self._buffers[name] = np.empty(size)
+        return buf[:size].reshape(shape)
+
+    def _block(self, c, w, h_in, h_out, r0, r1, cache):
+        # Tr[i, t', s] = w_i[h_in + h_max − 1 − t' − s]: output t = h_max − 1 − t', so the
+        # outputs 0 … h_out−1 are the last h_out rows.  Cached blocks use h_max = h_in.
+        if cache:
+            Tr = self._toeplitz.get((c, h_in))
+            if Tr is None:
+                u = np.ascontiguousarray(w[2 * h_in - 1 : 0 : -1].T)
+                Tr = self._toeplitz[(c, h_in)] = np.ascontiguousarray(sliding_window_view(u, h_in, axis=1))
+            return Tr[:, h_in - h_out :]
+        u = np.ascontiguousarray(w[h_in + h_out - 1 : 0 : -1, r0:r1].T)
+        windows = sliding_window_view(u, h_in, axis=1)
+        Tr = self._buffer("toeplitz", windows.shape)
+        np.copyto(Tr, windows)
+        return Tr
+
+
+def _propagate_fast(loop, X, F, n_lags, leaf=None, merge="auto"):
+    """Online divide-and-conquer convolution of the memory term (the fast path).
+
+    The horizon is split in halves recursively (the first half the longer);
+    once the first half ``[lo, mid)`` is known, its whole contribution to the
+    memory sums of the second half is added at once (:class:`_BlockProducts`),
+    so that each leaf only sums the lags inside itself.  Exact up to rounding:
+    every (output, lag) pair is summed once.  ``leaf`` and ``merge`` (``"fft"``
+    or ``"gemm"`` to force one kind of block product) are for tests.
+    """
+    T = X.shape[0] - 1
+    n, m = loop.n, X.shape[2]
+    A0 = loop.A - loop.kernels(1)[0]  # Ã_0 = A − M_0 takes lag 0
+    chans = _lag_channels(loop, n_lags, T)
+    # The diagonal channel is subtracted from the future states themselves (X[k+1]
+    # holds f[k] − the memory sums known so far); a matrix channel r collects its
+    # sums in acc[r][:, T−1−k] and gets its L applied at step k.
+    X[1:] = 0.0 if F is None else F
+    acc = [None if L is None else np.zeros((n, T, m)) for L, _ in chans]
+    products = _BlockProducts(chans, n, m, T, merge)
+    if leaf is None:
+        leaf = _LEAF_WIDE if n * m >= _WIDE else _LEAF
+    tmp = np.empty((n, m))
+
+    def run_leaf(lo, hi):
         for k in range(lo, hi):
             start = max(lo, k - n_lags + 1)
-            if start < k:
-                lags = k - np.arange(start, k)
-                for t, w in zip(loop.terms, W):
-                    c = np.einsum("jn,jnm->nm", w[lags], X[start:k])
-                    if t.L is None:
-                        mem[k] += c
-                    else:
-                        mem[k] += t.L @ c
-            X[k + 1] = A0 @ X[k] + F[k] - mem[k]
+            x = X[k + 1]
+            x += np.matmul(A0, X[k], out=tmp)
+            for (L, w), C in zip(chans, acc):
+                if start < k:  # lags inside the leaf: x[start … k−1] with w[k−start … 1]
+                    c = np.einsum("jn,jnm->nm", w[k - start : 0 : -1], X[start:k])
+                    if C is not None:
+                        c += C[:, T - 1 - k]
+                elif C is not None:
+                    c = C[:, T - 1 - k]
+                else:
+                    continue
+                x -= c if L is None else L @ c
 
     def solve(lo, hi):
-        if hi - lo <= _LEAF:
-            leaf(lo, hi)
+        if hi - lo <= leaf:
+            run_leaf(lo, hi)
             return
-        mid = (lo + hi) // 2
+        mid = lo + (hi - lo + 1) // 2
         solve(lo, mid)
-        # contributions of x[s], s in [s0, mid), to mem[k], k in [mid, hi)
         s0 = max(lo, mid - n_lags + 1)
-        if s0 < mid:
-            L1, Lk = mid - s0, hi - s0
-            nfft = sp_fft.next_fast_len(L1 + Lk - 1, real=True)
-            Xh = sp_fft.rfft(X[s0:mid], n=nfft, axis=0)
-            for t, w in zip(loop.terms, W):
-                ker = np.zeros((Lk, n))
-                ker[1 : min(Lk, n_lags)] = w[1 : min(Lk, n_lags)]
-                y = sp_fft.irfft(Xh * sp_fft.rfft(ker, n=nfft, axis=0)[:, :, None], n=nfft, axis=0)
-                _apply_L(t.L, y[mid - s0 : hi - s0], mem[mid:hi])
+        out_hi = min(hi, mid + n_lags - 1)  # later outputs are beyond the kept lags
+        if s0 < mid and out_hi > mid:
+            products.add(X, acc, s0, mid, out_hi)
         solve(mid, hi)
 
     solve(0, T)

@@ -14,8 +14,9 @@ default, so ``x[T] − G_T x0 = C_T · vec(ũ)`` with ``vec(ũ) = ũ.reshape(-1)
 
 The minimum-energy input uses the **right** pseudo-inverse (errata 1),
 ``ũ = C_Tᵀ (C_T C_Tᵀ)⁻¹ (x_d − G_T x0)``, with the ``n × n`` Gramian
-``W_T = C_T C_Tᵀ = Σ_k H_k H_kᵀ`` (``H_k = G_k B``) obtained as ``RᵀR`` from a
-thin QR factorisation of ``C_Tᵀ``; no ``Tp × Tp`` matrix is ever formed.  For α = 0 everything reduces to the classical
+``W_T = C_T C_Tᵀ = Σ_k H_k H_kᵀ`` (``H_k = G_k B``) factored as ``RᵀR`` with
+``R`` as accurate as the factor of a thin QR of ``C_Tᵀ``; no ``Tp × Tp``
+matrix is ever formed.  For α = 0 everything reduces to the classical
 controllability matrix ``[B, AB, …, A^{T−1}B]``.
 """
 
@@ -128,21 +129,68 @@ def _apply_C(H, v):
     return np.einsum("knp,kp->n", H, v[::-1])
 
 
+def _apply_Ct(H, y):
+    # C_Tᵀ y in time order: block j is (G_{T−1−j} B)ᵀ y = H_{T−1−j}ᵀ y
+    return np.einsum("knp,n->kp", H, y)[::-1]
+
+
+_CHUNK = 2 ** 20  # entries of H copied at a time when stacking blocks
+
+
+def _gramian_chunked(H):
+    # W_T = Σ_k H_k H_kᵀ by BLAS on chunks of blocks (no full copy of C_T)
+    T, n, p = H.shape
+    W = np.zeros((n, n))
+    K = max(1, _CHUNK // (n * p))
+    for k0 in range(0, T, K):
+        Hc = H[k0 : k0 + K].transpose(1, 0, 2).reshape(n, -1)
+        W += Hc @ Hc.T
+    return (W + W.T) / 2
+
+
+#: Largest Gramian condition number for which the Cholesky factor of ``W_T`` is used.
+_CHOL_MAX_COND = 1e8
+
+
+def _well_conditioned_factor(H):
+    """``(R, W)`` with ``W = W_T`` formed blockwise and ``R`` its Cholesky factor.
+
+    Returned only when ``κ(W_T) <= 1e8`` (so ``κ(C_T) <= 1e4``); then ``R``
+    differs from the factor of a thin QR of ``C_Tᵀ`` by ``O(ε κ(W_T))`` relative,
+    which the refinement of :func:`min_energy_input` removes.  ``None`` otherwise.
+    """
+    W = _gramian_chunked(H)
+    if not (W.size and np.all(np.isfinite(W))):
+        return None
+    try:
+        R = linalg.cholesky(W, lower=False, check_finite=False)
+    except linalg.LinAlgError:
+        return None
+    s = linalg.svd(R, compute_uv=False, check_finite=False)
+    if s[-1] > 0 and (s[0] / s[-1]) ** 2 <= _CHOL_MAX_COND:
+        return R, W
+    return None
+
+
 def min_energy_input(loop: MemoryLoop, x0, xd, horizon: int, memory=None,
                      H: np.ndarray | None = None, refine: int = 1) -> MinEnergyResult:
     """Least-energy ``ũ`` with ``x[T] = x_d`` on a loop (Theorem 4, errata 1–2).
 
     The corrected Theorem 4 is ``ũ = C_Tᵀ W_T⁻¹ (x_d − G_T x0)`` with the
-    Gramian ``W_T = C_T C_Tᵀ``.  Forming ``W_T`` squares the condition number
-    and loses the terminal accuracy on loops that grow fast, so the same
-    minimum-norm solution is computed from a thin QR factorisation
-    ``C_Tᵀ = Q R`` (``Tp × n`` and ``n × n``; no ``Tp × Tp`` matrix):
-    ``W_T = RᵀR``, and with ``R = U S Vᵀ``, ``ũ = Q U S⁻¹ Vᵀ (x_d − G_T x0)``.
-    The Gramian's rank and condition number are those of ``S²``.  When
-    ``rank W_T < n`` the target is not reachable and the result is the
-    least-squares compromise of minimum norm (``reachable`` is False).  One
-    step of iterative refinement with ``C_T`` applied blockwise polishes the
-    terminal residual to rounding level.
+    Gramian ``W_T = C_T C_Tᵀ``.  Solving with the explicitly formed ``W_T``
+    squares the condition number and loses the terminal accuracy on loops that
+    grow fast.  The minimum-norm solution is computed from a thin QR
+    factorisation ``C_Tᵀ = Q R`` (``Tp × n`` and ``n × n``; no ``Tp × Tp``
+    matrix): ``W_T = RᵀR``, and with ``R = U S Vᵀ``, ``ũ = Q U S⁻¹ Vᵀ b``.
+    When ``W_T`` is well conditioned (``κ(W_T) <= 1e8``) the same solution is
+    obtained faster without ``Q``: ``R`` is the Cholesky factor of ``W_T``
+    (formed blockwise) and ``ũ = C_Tᵀ V S⁻² Vᵀ b`` (semi-normal equations),
+    with ``C_T`` applied blockwise.  The Gramian's rank and
+    condition number are those of ``S²``.  When ``rank W_T < n`` the target is
+    not reachable and the result is the least-squares compromise of minimum
+    norm (``reachable`` is False).  Steps of iterative refinement with ``C_T``
+    applied blockwise (``refine``, at least two on the Cholesky route) polish
+    the terminal residual to rounding level.
 
     Parameters
     ----------
@@ -164,21 +212,38 @@ def min_energy_input(loop: MemoryLoop, x0, xd, horizon: int, memory=None,
     T, _, p = H.shape
     free = propagate(loop, x0, horizon=horizon, memory=memory)[-1]
     b = xd - free
-    Ct = np.ascontiguousarray(H[::-1].transpose(0, 2, 1)).reshape(T * p, n)  # C_Tᵀ, time order
-    Q, R = linalg.qr(Ct, mode="economic", check_finite=False)
+    factor = _well_conditioned_factor(H)
+    if factor is not None:
+        # semi-normal equations: ũ = C_Tᵀ V S⁻² Vᵀ b, C_T applied blockwise
+        R, W = factor
+        Ct, steps = None, max(refine, 2)
+    else:
+        # fast-growing loops: thin Householder QR of C_Tᵀ, ũ = Q U S⁻¹ Vᵀ b
+        Ct = np.ascontiguousarray(H[::-1].transpose(0, 2, 1)).reshape(T * p, n)  # C_Tᵀ, time order
+        Q, R = linalg.qr(Ct, mode="economic", check_finite=False)
+        W, steps = R.T @ R, refine
     U, S, Vt = linalg.svd(R, check_finite=False)
     tol = (S[0] if S.size else 0.0) * max(n, T * p) * np.finfo(float).eps
     r = int(np.sum(S > tol)) if S.size and S[0] > 0 else 0
 
-    def solve(rhs):
-        return Q @ (U[:, :r] @ ((Vt[:r] @ rhs) / S[:r]))
+    if Ct is None:
+        def solve(rhs):
+            return _apply_Ct(H, Vt[:r].T @ ((Vt[:r] @ rhs) / S[:r] ** 2))
+
+        def apply_C(v):
+            return _apply_C(H, v)
+    else:
+        def solve(rhs):
+            return (Q @ (U[:, :r] @ ((Vt[:r] @ rhs) / S[:r]))).reshape(T, p)
+
+        def apply_C(v):
+            return Ct.T @ v.ravel()
 
     v = solve(b)
-    for _ in range(refine):
-        v = v + solve(b - Ct.T @ v)
-    u_tilde = v.reshape(T, p)
+    for _ in range(steps):
+        v = v + solve(b - apply_C(v))
+    u_tilde = np.ascontiguousarray(v)
     residual = float(np.linalg.norm(b - _apply_C(H, u_tilde)))
-    W = R.T @ R
     W.setflags(write=False)
     cond = float((S[0] / S[-1]) ** 2) if S.size and S[-1] > 0 else float("inf")
     return MinEnergyResult(u_tilde=u_tilde, free_response=free, gramian=W, rank=r,

@@ -251,6 +251,7 @@ def run_pipeline(p: Pipeline | str | os.PathLike, out, *, rerun: str | None = No
                     progress=progress, use_cache=use_cache, rerun=rec_stream)
             for name, er in est_results.items():
                 run["recordings"][name] = er["run"]
+                run["files"] += er["run"]["files"]
 
         selected = {name: er["selected"] for name, er in est_results.items() if er.get("selected")}
         steering_items, extra_figs, topo = [], {}, {}
@@ -284,6 +285,8 @@ def run_pipeline(p: Pipeline | str | os.PathLike, out, *, rerun: str | None = No
         models_for_report = _models_section(p, selected, recordings, truth)
         with stage("figures"):
             extra_figs.update(_paper_figures(p, topo, rec_stream))
+            if truth is not None and selected:
+                extra_figs.update(_truth_figures(truth, next(iter(selected.values())), channels0))
 
         if report if report is not None else p.output.report:
             from .report import build_report
@@ -331,9 +334,22 @@ def _models_section(p, selected, recordings, truth):
     sec["stability"] = {k: [stability_reed(v["alpha"], v["A"]).as_dict(),
                             stability_long_memory(v["alpha"], v["A"]).as_dict()] for k, v in
                         (("pre", sec["pre"]), ("ictal", sec["ictal"]))}
-    if truth is not None:
-        sec["truth"] = truth
     return sec
+
+
+def _truth_figures(truth, models, channels):
+    """Simulated data: the models that generated the signal against the ones estimated from it."""
+    from .viz import figures as F
+
+    figs = {}
+    for key, label in (("pre", "pre-ictal"), ("ictal", "ictal")):
+        t, m = truth[key], models[key]
+        cap = (f"Simulated {label} segment: the generating model (HUP64 {label} model with its diagonal shifted "
+               f"by {t['diagonal_shift']:.2f} to make it stable) against the model estimated from the window "
+               f"at {m['t']:+g} s from the onset")
+        figs[cap] = F.plot_model_heatmaps(t["A"], m["A"], channels, t["alpha"], m["alpha"],
+                                          labels=("generating", "estimated"))
+    return figs
 
 
 def _paper_figures(p, topo, rec_stream):

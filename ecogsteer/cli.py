@@ -47,7 +47,8 @@ def _cmd_estimate(args) -> int:
     result = estimate_recording(
         args.recording, window=args.window, step=args.step, channels=args.channels, n_channels=args.n_channels,
         estimator=args.estimator, memory=memory, history=history, preprocessing=prep, onset=args.onset,
-        offset=args.offset, sfreq=args.sfreq, t_min=args.t_min, t_max=args.t_max, alpha_max=args.alpha_max,
+        offset=args.offset, sfreq=args.sfreq, t_min=args.t_min, t_max=args.t_max,
+        **({} if args.alpha_max is None else {"alpha_max": args.alpha_max}),
         unknown_inputs=args.unknown_inputs, ci=not args.no_ci, progress=not args.no_progress)
     files = write_estimates(args.out, result)
     a = result.alpha
@@ -73,7 +74,7 @@ def _add_estimate_arguments(e) -> None:
                    help="profile likelihood (default, consistent) or Reed/Gupta's Haar wavelet slope")
     e.add_argument("--memory", default=None, help='GL lags: "full" or an integer (default: estimator default)')
     e.add_argument("--history", default="0", help='seconds of preceding samples used as memory, or "window"')
-    e.add_argument("--alpha-max", type=float, default=1.5, help="upper end of the alpha search (profile)")
+    e.add_argument("--alpha-max", type=float, default=None, help="upper end of the alpha search (profile; default 2.5)")
     e.add_argument("--unknown-inputs", action="store_true", help="also estimate sparse unknown inputs (LASSO)")
     e.add_argument("--no-ci", action="store_true", help="skip the profile-likelihood intervals")
     e.add_argument("--onset", type=float, default=None, help="seizure onset in seconds (overrides the file)")

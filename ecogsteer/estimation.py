@@ -940,6 +940,13 @@ def fit_window(x, *, estimator: str = "profile", memory=None, history=None,
     amax = _check_alpha_max(alpha_max) if estimator == "profile" else None
     if not 0 <= holdout < 1:
         raise EstimationError(f"holdout must be in [0, 1), got {holdout!r}")
+    if B is not None and not unknown_inputs:
+        raise EstimationError("B is only used for the unknown inputs: pass unknown_inputs=True")
+    xc = x[1:] - x[1:].mean(axis=0)
+    ss = np.einsum("ki,ki->i", xc, xc)
+    if np.any(ss == 0):
+        const = np.flatnonzero(ss == 0)
+        raise EstimationError(f"channel(s) {const.tolist()} are constant after the first sample", const)
 
     K_tr = int(np.floor(K * (1.0 - holdout)))
     if holdout > 0 and (K - K_tr < 1 or K_tr - 1 < n + 1):
@@ -955,8 +962,6 @@ def fit_window(x, *, estimator: str = "profile", memory=None, history=None,
                                              level)
 
     U_in = B_used = None
-    if B is not None and not unknown_inputs:
-        raise EstimationError("B is only used for the unknown inputs: pass unknown_inputs=True")
     if unknown_inputs:
         if B is None:
             B_used = heuristic_B(A, n_inputs)
@@ -970,8 +975,6 @@ def fit_window(x, *, estimator: str = "profile", memory=None, history=None,
 
     resid = design.residual(D) if U_in is None else D - A @ design.X.T
     rss = np.einsum("ik,ik->i", resid, resid)
-    xc = x[1:] - x[1:].mean(axis=0)
-    ss = np.einsum("ki,ki->i", xc, xc)
     r2 = 1.0 - rss / ss
 
     rel_p = rel_v = None

@@ -39,7 +39,7 @@ is optional and has defaults::
     [estimate]
     estimator = "profile"      # or "wavelet" (Reed/Gupta)
     memory = 20                # lags; default: all samples (profile), 20 (wavelet); or "full"
-    alpha_max = 1.5
+    alpha_max = 2.5            # upper end of the profile search
     unknown_inputs = false
     ci = true
 
@@ -226,7 +226,7 @@ def _memory(where, value):
 class EstimateSpec:
     estimator: str = "profile"
     memory: object = None
-    alpha_max: float = 1.5
+    alpha_max: float | None = None
     unknown_inputs: bool = False
     ci: bool = True
     _where: str = field(default="[estimate]", repr=False)
@@ -237,6 +237,9 @@ class EstimateSpec:
             raise PipelineError(f'{w}: estimator must be "profile" or "wavelet", got {self.estimator!r}')
         if self.memory is not None and self.memory != "full":  # None: the estimator's default
             _memory(w, self.memory)
+        if self.alpha_max is None:
+            from .estimation import DEFAULT_ALPHA_MAX
+            object.__setattr__(self, "alpha_max", DEFAULT_ALPHA_MAX)
         object.__setattr__(self, "alpha_max", _num(w, "alpha_max", self.alpha_max, positive=True))
         for k in ("unknown_inputs", "ci"):
             _check_type(w, k, getattr(self, k), (bool,), "true or false")

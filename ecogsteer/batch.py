@@ -185,7 +185,7 @@ def _run_dask(recording, job, chunks, todo, done, scheduler, workers):
         if scheduler:
             client = Client(scheduler)
         else:
-            cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True,
+            cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True, host="127.0.0.1",
                                    dashboard_address=None, silence_logs=logging.WARNING)
             client = Client(cluster)
         try:

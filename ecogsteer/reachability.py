@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from scipy import linalg
+from scipy.linalg import blas
 
 from .model import MemoryLoop, propagate
 
@@ -125,13 +126,13 @@ class MinEnergyResult:
 
 
 def _apply_C(H, v):
-    # C_T ũ with time order: Σ_j G_{T−1−j} B ũ[j] = Σ_k H_k ũ[T−1−k]
-    return np.einsum("knp,kp->n", H, v[::-1])
+    # C_T ũ with time order: Σ_j G_{T−1−j} B ũ[j] = Σ_k H_k ũ[T−1−k] (one BLAS product per block)
+    return np.matmul(H, v[::-1, :, None]).sum(axis=0)[:, 0]
 
 
 def _apply_Ct(H, y):
     # C_Tᵀ y in time order: block j is (G_{T−1−j} B)ᵀ y = H_{T−1−j}ᵀ y
-    return np.einsum("knp,n->kp", H, y)[::-1]
+    return np.matmul(y, H)[::-1]
 
 
 _CHUNK = 2 ** 20  # entries of H copied at a time when stacking blocks
@@ -140,12 +141,13 @@ _CHUNK = 2 ** 20  # entries of H copied at a time when stacking blocks
 def _gramian_chunked(H):
     # W_T = Σ_k H_k H_kᵀ by BLAS on chunks of blocks (no full copy of C_T)
     T, n, p = H.shape
-    W = np.zeros((n, n))
+    W = np.zeros((n, n), order="F")
     K = max(1, _CHUNK // (n * p))
     for k0 in range(0, T, K):
         Hc = H[k0 : k0 + K].transpose(1, 0, 2).reshape(n, -1)
-        W += Hc @ Hc.T
-    return (W + W.T) / 2
+        W = blas.dsyrk(1.0, Hc.T, beta=1.0, c=W, trans=1, lower=0, overwrite_c=1)  # W += Hc Hcᵀ
+    W = np.triu(W)
+    return W + np.triu(W, 1).T
 
 
 #: Largest Gramian condition number for which the Cholesky factor of ``W_T`` is used.

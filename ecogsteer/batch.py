@@ -28,7 +28,7 @@ from .atomic import atomic_write_bytes
 
 log = logging.getLogger("ecogsteer.batch")
 
-__all__ = ["WindowJob", "fit_chunk", "estimate_windows", "stack_chunks"]
+__all__ = ["WindowJob", "fit_chunk", "estimate_windows", "stack_chunks", "prepare_job"]
 
 #: Channels up to which the exact long-memory stability test is run on every window.
 MAX_CHANNELS_PER_WINDOW_STABILITY = 16
@@ -41,7 +41,7 @@ _FIELDS = ("t_start", "t_stop", "alpha", "A", "A_plus_diag_alpha", "alpha_ci", "
 class WindowJob:
     """Everything a chunk needs besides the recording (plain, picklable data)."""
 
-    def __init__(self, *, window, step, history, preprocessing, fit_kwargs, starts, stops, sfreq):
+    def __init__(self, *, window, step, history, preprocessing, fit_kwargs, starts, stops, sfreq, steps=()):
         self.window = float(window)
         self.step = None if step is None else float(step)
         self.history = history
@@ -50,6 +50,7 @@ class WindowJob:
         self.starts = np.asarray(starts, int)
         self.stops = np.asarray(stops, int)
         self.sfreq = float(sfreq)
+        self.steps = tuple(steps)  # the preprocessing as applied, bad channels included
 
     def chunks(self, size: int):
         W = self.starts.size
@@ -60,7 +61,8 @@ def fit_chunk(recording, job: WindowJob, i0: int, i1: int) -> dict:
     """Fit windows ``i0 … i1−1`` of ``job`` on ``recording``; returns stacked arrays."""
     from threadpoolctl import threadpool_limits
 
-    from .estimation import fit_window
+    from .estimation import EstimationError, fit_window
+    from .io import RecordingError
     from .model import stability_long_memory, stability_reed
     from .windows import iter_windows
 
@@ -70,7 +72,14 @@ def fit_chunk(recording, job: WindowJob, i0: int, i1: int) -> dict:
         wins = iter_windows(recording, window=job.window, step=job.step, history=job.history,
                             preprocessing=job.preprocessing, t_min=job.starts[i0] / fs, t_max=job.stops[i1 - 1] / fs)
         for w in wins:
-            fit = fit_window(w.data, history=w.history, **job.fit_kwargs)
+            try:
+                fit = fit_window(w.data, history=w.history, **job.fit_kwargs)
+            except EstimationError as exc:
+                msg = str(exc)
+                if exc.channels:
+                    msg += f" (channel(s) {[w.channels[c] for c in exc.channels]})"
+                raise RecordingError(f"{recording.name}: window {i0 + w.index} ({w.t_start:g} – {w.t_stop:g} s): "
+                                     f"{msg}") from None
             n = fit.n
             lm = (stability_long_memory(fit.alpha, fit.A).measure if n <= MAX_CHANNELS_PER_WINDOW_STABILITY
                   else np.nan)
@@ -84,14 +93,17 @@ def fit_chunk(recording, job: WindowJob, i0: int, i1: int) -> dict:
                 "rank": fit.rank, "x_end": w.data[-1], "reed_radius": stability_reed(fit.alpha, fit.A).measure,
                 "long_memory_unstable": lm,
             })
+            if fit.u is not None:  # unknown inputs: keep B and summaries, not u (as long as the data)
+                rows[-1].update(B=fit.B, u_rms=np.sqrt(np.mean(fit.u ** 2, axis=0)),
+                                u_nonzero=np.count_nonzero(fit.u) / fit.u.size)
     if len(rows) != i1 - i0:
         raise RuntimeError(f"chunk {i0}-{i1} produced {len(rows)} windows, expected {i1 - i0}")
-    return {k: np.array([r[k] for r in rows]) for k in _FIELDS}
+    return {k: np.array([r[k] for r in rows]) for k in rows[0]}
 
 
 def stack_chunks(parts: list[dict]) -> dict:
     """Concatenate chunk results (in window order)."""
-    return {k: np.concatenate([p[k] for p in parts]) for k in _FIELDS}
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
 def _file_identity(path) -> dict:
@@ -119,7 +131,11 @@ def _save_chunk(path: Path, arrays: dict):
 def _load_chunk(path: Path) -> dict | None:
     try:
         with np.load(path, allow_pickle=False) as z:
-            return {k: z[k] for k in _FIELDS}
+            out = {k: z[k] for k in z.files}
+        missing = set(_FIELDS) - set(out)
+        if missing:
+            raise KeyError(sorted(missing))
+        return out
     except (OSError, KeyError, ValueError):  # a damaged cache entry is recomputed
         log.warning("ignoring damaged cache entry %s", path.name)
         return None
@@ -141,6 +157,8 @@ def estimate_windows(recording, job: WindowJob, *, cache_dir=None, chunk_windows
         Address of an existing Dask scheduler; otherwise a ``LocalCluster`` of
         ``workers`` single-threaded processes is started for this call.
     """
+    import sys
+
     from tqdm.auto import tqdm
 
     chunks = job.chunks(int(chunk_windows))
@@ -156,7 +174,8 @@ def estimate_windows(recording, job: WindowJob, *, cache_dir=None, chunk_windows
     n_cached = len(chunks) - len(todo)
     if n_cached:
         log.info("%s: %d of %d chunks from the cache", desc, n_cached, len(chunks))
-    bar = tqdm(total=job.starts.size, desc=desc, unit="win", disable=not progress, leave=False,
+    bar = tqdm(total=job.starts.size, desc=desc, unit="window", disable=not (progress and sys.stderr.isatty()),
+               leave=False,
                initial=sum(chunks[c][1] - chunks[c][0] for c in range(len(chunks)) if parts[c] is not None))
 
     def done(c, res):
@@ -199,15 +218,7 @@ def _run_dask(recording, job, chunks, todo, done, scheduler, workers):
                 cluster.close()
 
 
-# --------------------------------------------------------------------------- pipeline glue
-
-
-def preprocessing_from_spec(spec):
-    """A :class:`~ecogsteer.preprocess.Preprocessing` from a pipeline ``[preprocess]`` table."""
-    from .preprocess import Preprocessing
-
-    return Preprocessing(notch=spec.notch, l_freq=spec.l_freq, h_freq=spec.h_freq, car=spec.car,
-                         resample_to=spec.resample, detect_bads=spec.detect_bads, demean=spec.demean)
+# --------------------------------------------------------------------------- planning
 
 
 def prepare_job(recording, *, window, step, history, preprocessing, fit_kwargs, t_min=None, t_max=None):
@@ -217,106 +228,24 @@ def prepare_job(recording, *, window, step, history, preprocessing, fit_kwargs, 
     """
     from dataclasses import replace
 
+    from .io import RecordingError
     from .windows import window_bounds
 
     fs = recording.sfreq
     lo = 0 if t_min is None else int(round(float(t_min) * fs))
     hi = recording.n_samples if t_max is None else int(round(float(t_max) * fs))
     if not 0 <= lo < hi <= recording.n_samples:
-        raise ValueError(f"{recording.name}: t_min={t_min!r}, t_max={t_max!r} s must lie within the "
-                         f"recording (0 … {recording.duration:g} s)")
-    starts, stops = window_bounds(hi - lo, fs, window, step)
+        raise RecordingError(f"{recording.name}: t_min={t_min!r}, t_max={t_max!r} s must lie within the "
+                             f"recording (0 … {recording.duration:g} s)")
+    try:
+        starts, stops = window_bounds(hi - lo, fs, window, step)
+    except ValueError as exc:
+        raise RecordingError(f"{recording.name}: {exc}") from None
     found = recording.find_bad_channels(lo, hi, **preprocessing.thresholds)
     bads = preprocessing.select_bads(found)
     rec = recording.exclude(bads) if bads else recording
     # the chunks must not rescan and drop channels window by window: bads are settled here
     prep = replace(preprocessing, detect_bads=False) if preprocessing.detect_bads else preprocessing
     job = WindowJob(window=window, step=step, history=history, preprocessing=prep, fit_kwargs=fit_kwargs,
-                    starts=starts + lo, stops=stops + lo, sfreq=fs)
+                    starts=starts + lo, stops=stops + lo, sfreq=fs, steps=preprocessing.record(bads))
     return rec, job, bads
-
-
-def as_estimation_result(est: dict, recording, job: WindowJob):
-    """An :class:`~ecogsteer.workflow.EstimationResult` from stacked chunk arrays."""
-    from .workflow import EstimationResult
-
-    has_ci = not np.all(np.isnan(est["alpha_ci"]))
-    held = not np.all(np.isnan(est["rel_err_persistence"]))
-    settings = {**job.fit_kwargs, "window": job.window, "step": job.step or job.window, "history": job.history}
-    return EstimationResult(
-        alpha=est["alpha"], A=est["A"], A_plus_diag_alpha=est["A_plus_diag_alpha"],
-        alpha_ci=est["alpha_ci"] if has_ci else None, alpha_at_bound=est["alpha_at_bound"], r2=est["r2"],
-        r2_overall=est["r2_overall"], rel_err_persistence=est["rel_err_persistence"] if held else None,
-        rel_err_var1=est["rel_err_var1"] if held else None, rank=est["rank"], t_start=est["t_start"],
-        t_stop=est["t_stop"], x_end=est["x_end"], channels=tuple(recording.channels), sfreq=recording.sfreq,
-        bad_channels=dict(recording.bad_channels),
-        preprocessing=tuple(job.preprocessing.record(recording.bad_channels)),
-        onset=recording.onset, offset=recording.offset, settings=settings, recording=recording.info_summary())
-
-
-def estimate_pipeline_recordings(p, recordings, out: Path, *, parallel, scheduler, workers, progress,
-                                 use_cache, rerun=None) -> dict:
-    """The estimate and select stages of a pipeline, for every recording.
-
-    Returns ``{name: {"run", "recording", "estimates", "selected"}}``; writes
-    ``estimates.npz``, ``windows.csv`` and ``estimation.json`` to ``out``
-    (one recording) or ``out/<name>/`` (a cohort).
-    """
-    from .selection import select_models
-    from .viz import rerun as rrv
-    from .workflow import write_estimates
-
-    results = {}
-    single = len(recordings) == 1
-    prep = preprocessing_from_spec(p.preprocess)
-    e = p.estimate
-    fit_kwargs = {"estimator": e.estimator, "memory": e.memory, "alpha_max": e.alpha_max,
-                  "unknown_inputs": e.unknown_inputs, "ci": e.ci}
-    sel = p.select
-    pre = tuple(sel.pre_range) if sel.pre_range else sel.pre
-    ictal = tuple(sel.ictal_range) if sel.ictal_range else sel.ictal
-    for name, spec, recording in recordings:
-        rec, job, _ = prepare_job(recording, window=p.windows.length, step=p.windows.step,
-                                  history=p.windows.history, preprocessing=prep, fit_kwargs=fit_kwargs,
-                                  t_min=spec.t_min, t_max=spec.t_max)
-        est = estimate_windows(rec, job, cache_dir=(out / ".cache" / name) if use_cache else None,
-                               chunk_windows=p.cohort.chunk_windows, parallel=parallel, scheduler=scheduler,
-                               workers=workers, progress=progress, desc=name)
-        result = as_estimation_result(est, rec, job)
-        files = write_estimates(out if single else out / name, result)
-        selected = None
-        if rec.onset is not None:
-            models = select_models(result, pre=pre, ictal=ictal)
-            selected = {}
-            for key, m in zip(("pre", "ictal"), models):
-                selected[key] = {"alpha": m.alpha, "A": m.A, "t": float(np.mean(m.relative)),
-                                 "t_start": m.t_start, "t_stop": m.t_stop, "windows": list(m.windows),
-                                 "state": m.x_end * 1e6}  # steering states in µV
-        _log_recording(rrv, rerun, rec, est, job)
-        estimates = {k: est[k] for k in ("t_start", "t_stop", "alpha", "A", "r2_overall", "reed_radius")}
-        estimates.update(channels=list(rec.channels), sfreq=rec.sfreq)
-        if result.alpha_ci is not None:
-            estimates["alpha_ci"] = result.alpha_ci
-        if not np.any(np.isnan(est["long_memory_unstable"])):
-            estimates["long_memory_unstable"] = est["long_memory_unstable"]
-        info = dict(result.recording, preprocessing=list(result.preprocessing))
-        results[name] = {
-            "run": {"file": rec.name, "windows": result.n_windows, "channels": list(rec.channels),
-                    "bad_channels": dict(rec.bad_channels), "files": [str(f.relative_to(out)) for f in files.values()]},
-            "recording": info, "estimates": estimates, "selected": selected,
-        }
-    return results
-
-
-def _log_recording(rrv, stream, rec, est, job):
-    if stream is None:
-        return
-    limit = 2_000_000  # samples × channels logged raw; longer recordings are decimated for display
-    step = max(1, int(np.ceil(rec.n_samples * rec.n_channels / limit)))
-    lo, hi = int(job.starts[0]), int(job.stops[-1])
-    data = rec.get_data(lo, hi)[::step]
-    rrv.log_signals(stream, data, rec.sfreq / step, list(rec.channels), t0=lo / rec.sfreq)
-    rrv.log_estimates(stream, est["t_start"], est["alpha"], est["A"], list(rec.channels), sfreq=rec.sfreq,
-                      onset=rec.onset, offset=rec.offset)
-    if not np.any(np.isnan(est["long_memory_unstable"])):  # only run per window for small networks
-        rrv.log_stability(stream, est["t_start"], est["reed_radius"], est["long_memory_unstable"], sfreq=rec.sfreq)

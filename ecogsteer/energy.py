@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse as sp
 
-from .model import MemoryLoop, MemoryTerm, as_memory
+from .model import MemoryLoop, MemoryTerm, as_memory, propagate
 from .fractional import causal_convolve, gl_weights
 
 __all__ = ["QPResult", "solve_energy_qp"]
@@ -132,6 +132,98 @@ def _plant_loop(loop: MemoryLoop, K, Bp, alpha, alpha_d, J):
     return MemoryLoop(loop.A + loop.B @ np.asarray(K, float), loop.B, (MemoryTerm(None, alpha),))
 
 
+def _law_offset(x, K, Bp, alpha, alpha_d, J, T):
+    """``ũ − u = K x[k] + B⁺ d[k]``, ``d[k] = Σ_{j<=min(k,J)} D̃_{j+1} x[k−j]`` (Theorem 3)."""
+    n_terms = T if J is None else min(T, J + 1)
+    Dt = gl_weights(alpha_d, n_terms + 1)[1:] - gl_weights(alpha, n_terms + 1)[1:]
+    return causal_convolve(x[:T], Dt) @ Bp.T + x[:T] @ K.T
+
+
+def _clarabel_settings(verbose):
+    import clarabel
+
+    settings = clarabel.DefaultSettings()
+    settings.verbose = verbose
+    settings.max_iter = 200
+    return settings
+
+
+_MAX_ROUNDS = 30
+
+
+def _solve_condensed(plant: MemoryLoop, x0, xd, T, u_max, x_max, verbose):
+    """The ``(x, u)`` QP condensed on ``u`` with the state bounds added as they are violated.
+
+    ``x[k] = x_free[k] + Σ_{j<k} H_{k−1−j} u[j]`` (``H_k = G_k B`` of the
+    network), so the objective ``Σ‖u‖²`` has a diagonal Hessian and only the
+    terminal equality and the state-bound rows are dense.  Constraint
+    generation: solve with the state bounds of a working set (initially
+    none), simulate, add every bound ``|x_i[k]| <= x_max`` that is violated,
+    repeat.  Each subproblem relaxes the full QP, so the first solution that
+    violates no bound is its exact minimiser, and an infeasible subproblem
+    proves the full QP infeasible.  Returns ``None`` when the rounds run out
+    or the solver fails (the caller then uses the sparse formulation).
+    """
+    import clarabel
+
+    n, p = plant.n, plant.p
+    H = propagate(plant, plant.B, horizon=T - 1)                 # (T, n, p)
+    xf = propagate(plant, x0, horizon=T)                          # (T+1, n)
+
+    def rows(ks, idx):
+        # dense rows of x_i[k] − x_free_i[k] in u: block j is H_{k−1−j}[i, :]
+        R = np.zeros((len(ks), T * p))
+        for r, (k, i) in enumerate(zip(ks, idx)):
+            R[r, : k * p] = H[k - 1 :: -1, i, :].ravel()
+        return R
+
+    R_T = rows([T] * n, range(n))
+    eye = sp.identity(T * p, format="csc")
+    P = sp.csc_matrix(2.0 * eye)
+    q = np.zeros(T * p)
+    work_k, work_i, work_s = [], [], []   # state bounds in the working set: s·x_i[k] <= x_max
+    if x_max is not None and (np.abs(x0).max() > x_max or np.abs(xd).max() > x_max):
+        return "infeasible", None, 0, 0.0
+    iterations, solve_time = 0, 0.0
+    for _ in range(_MAX_ROUNDS):
+        blocks, rhs = [sp.csc_matrix(R_T)], [xd - xf[T]]
+        if u_max is not None:
+            blocks += [eye, -eye]
+            rhs += [np.full(T * p, u_max)] * 2
+        if work_k:
+            S = np.asarray(work_s, float)[:, None]
+            blocks.append(sp.csc_matrix(S * rows(work_k, work_i)))
+            rhs.append(x_max - np.asarray(work_s) * xf[work_k, work_i])
+        A = sp.vstack(blocks).tocsc()
+        b = np.concatenate(rhs)
+        cones = [clarabel.ZeroConeT(n)]
+        if A.shape[0] > n:
+            cones.append(clarabel.NonnegativeConeT(A.shape[0] - n))
+        sol = clarabel.DefaultSolver(P, q, A, b, cones, _clarabel_settings(verbose)).solve()
+        iterations += int(sol.iterations)
+        solve_time += float(sol.solve_time)
+        if sol.status in (clarabel.SolverStatus.PrimalInfeasible, clarabel.SolverStatus.AlmostPrimalInfeasible):
+            return "infeasible", None, iterations, solve_time
+        if sol.status not in (clarabel.SolverStatus.Solved, clarabel.SolverStatus.AlmostSolved):
+            return None
+        u = np.asarray(sol.x).reshape(T, p)
+        if x_max is None:
+            break
+        x = propagate(plant, x0, u @ plant.B.T)
+        over = np.abs(x[1:T]) > x_max * (1 + 1e-9)
+        seen = set(zip(work_k, work_i))
+        new = [(k + 1, i) for k, i in zip(*np.nonzero(over)) if (k + 1, i) not in seen]
+        if not new:
+            break
+        for k, i in new:
+            work_k.append(k)
+            work_i.append(i)
+            work_s.append(float(np.sign(x[k, i])))
+    else:
+        return None
+    return "solved", u, iterations, solve_time
+
+
 def solve_energy_qp(loop: MemoryLoop, x0, xd, horizon: int, *, K, Bp, alpha, alpha_d,
                     memory=None, u_max=None, u_tilde_max=None, x_max=None,
                     objective: str = "u", verbose: bool = False) -> QPResult:
@@ -176,7 +268,8 @@ def solve_energy_qp(loop: MemoryLoop, x0, xd, horizon: int, *, K, Bp, alpha, alp
 
 def _solve(loop, x0, xd, horizon, *, K, Bp, alpha, alpha_d, memory, u_max, u_tilde_max, x_max,
            objective, verbose, formulation="auto"):
-    # formulation: "auto" (fewest variables) or "full" (every variable, the reference)
+    # formulation: "auto" (fewest variables; condensed on u when possible), "sparse" (fewest
+    # variables, never condensed) or "full" (every variable: the reference)
     import clarabel
 
     J = as_memory(memory)
@@ -188,9 +281,22 @@ def _solve(loop, x0, xd, horizon, *, K, Bp, alpha, alpha_d, memory, u_max, u_til
     need_u = objective == "u" or u_max is not None
     need_ut = objective == "u_tilde" or u_tilde_max is not None
     plant = None
-    if formulation == "auto" and not need_ut:
+    reduced = formulation in ("auto", "sparse")
+    if reduced and not need_ut:
         plant = _plant_loop(loop, K, Bp, alpha, alpha_d, J)
-    reduced_ut = formulation == "auto" and not need_u
+    reduced_ut = reduced and not need_u
+    if plant is not None and formulation == "auto":
+        out = _solve_condensed(plant, x0, xd, T, u_max, x_max, verbose)
+        if out is not None:
+            status, u, iterations, solve_time = out
+            if status == "infeasible":
+                return QPResult("infeasible", False, None, None, None, None, iterations, solve_time,
+                                "the constraints admit no solution (Clarabel certified primal "
+                                "infeasibility of a relaxation)")
+            x = propagate(plant, x0, u @ plant.B.T)
+            return QPResult("solved", True, u + _law_offset(x, K, Bp, alpha, alpha_d, J, T), u, x,
+                            float(np.sum(u ** 2)), iterations, solve_time,
+                            f"QP solved by Clarabel in {iterations} iterations")
     # variable layout
     off = 0
     ut = us = ds = None
@@ -249,10 +355,7 @@ def _solve(loop, x0, xd, horizon, *, K, Bp, alpha, alpha_d, memory, u_max, u_til
     cones = [clarabel.ZeroConeT(A_eq.shape[0])]
     if A_in.shape[0]:
         cones.append(clarabel.NonnegativeConeT(A_in.shape[0]))
-    settings = clarabel.DefaultSettings()
-    settings.verbose = verbose
-    settings.max_iter = 200
-    sol = clarabel.DefaultSolver(P, q, A_all, b_all, cones, settings).solve()
+    sol = clarabel.DefaultSolver(P, q, A_all, b_all, cones, _clarabel_settings(verbose)).solve()
     status = str(sol.status)
     infeasible = sol.status in (clarabel.SolverStatus.PrimalInfeasible,
                                 clarabel.SolverStatus.AlmostPrimalInfeasible)
@@ -265,10 +368,7 @@ def _solve(loop, x0, xd, horizon, *, K, Bp, alpha, alpha_d, memory, u_max, u_til
     z = np.asarray(sol.x)
     x = z[xs]
     if ut is None or us is None:
-        # the other input from the Theorem-3 law: u = ũ − K x − B⁺ d, d[k] = Σ_j D̃_{j+1} x[k−j]
-        n_terms = T if J is None else min(T, J + 1)
-        Dt = gl_weights(alpha_d, n_terms + 1)[1:] - gl_weights(alpha, n_terms + 1)[1:]
-        comp = causal_convolve(x[:T], Dt) @ Bp.T + x[:T] @ K.T
+        comp = _law_offset(x, K, Bp, alpha, alpha_d, J, T)
         u_tilde = z[us] + comp if ut is None else z[ut]
         u = z[ut] - comp if us is None else z[us]
     else:

@@ -102,6 +102,80 @@ def _read(p: Pipeline, spec):
                           keep_identifiers=p.output.keep_identifiers)
 
 
+def _preprocessing(spec):
+    """A :class:`~ecogsteer.preprocess.Preprocessing` from a pipeline ``[preprocess]`` table."""
+    from .preprocess import Preprocessing
+
+    return Preprocessing(notch=spec.notch, l_freq=spec.l_freq, h_freq=spec.h_freq, car=spec.car,
+                         resample_to=spec.resample, detect_bads=spec.detect_bads, demean=spec.demean)
+
+
+def _estimate_recordings(p: Pipeline, recordings, out: Path, *, parallel, scheduler, workers, progress,
+                         use_cache, rerun=None) -> dict:
+    """The estimate and select stages, for every recording.
+
+    Returns ``{name: {"run", "recording", "estimates", "selected"}}``; writes
+    ``estimates.npz``, ``windows.csv`` and ``estimation.json`` to ``out``
+    (one recording) or ``out/<name>/`` (a cohort).
+    """
+    from .selection import select_models
+    from .workflow import estimate_recording, write_estimates
+
+    results = {}
+    e, sel = p.estimate, p.select
+    pre = tuple(sel.pre_range) if sel.pre_range else sel.pre
+    ictal = tuple(sel.ictal_range) if sel.ictal_range else sel.ictal
+    for name, spec, rec in recordings:
+        result = estimate_recording(
+            rec, window=p.windows.length, step=p.windows.step, history=p.windows.history,
+            preprocessing=_preprocessing(p.preprocess), t_min=spec.t_min, t_max=spec.t_max,
+            estimator=e.estimator, memory=e.memory, alpha_max=e.alpha_max, unknown_inputs=e.unknown_inputs,
+            ci=e.ci, progress=progress, parallel=parallel, scheduler=scheduler, workers=workers,
+            cache_dir=(out / ".cache" / name) if use_cache else None, chunk_windows=p.cohort.chunk_windows)
+        files = write_estimates(out if len(recordings) == 1 else out / name, result)
+        selected = None
+        if result.onset is not None:
+            selected = {}
+            for key, m in zip(("pre", "ictal"), select_models(result, pre=pre, ictal=ictal)):
+                selected[key] = {"alpha": m.alpha, "A": m.A, "t": float(np.mean(m.relative)),
+                                 "t_start": m.t_start, "t_stop": m.t_stop, "windows": list(m.windows),
+                                 "state": m.x_end * 1e6}  # steering states in µV
+        _log_recording(rerun, rec, result)
+        estimates = {"t_start": result.t_start, "t_stop": result.t_stop, "alpha": result.alpha, "A": result.A,
+                     "r2": result.r2_overall, "channels": list(result.channels), "sfreq": result.sfreq,
+                     "reed_radius": result.reed_radius}
+        for key in ("alpha_ci", "long_memory_unstable"):
+            if getattr(result, key) is not None:
+                estimates[key] = getattr(result, key)
+        results[name] = {
+            "run": {"file": rec.name, "windows": result.n_windows, "channels": list(result.channels),
+                    "bad_channels": dict(result.bad_channels),
+                    "files": [str(f.relative_to(out)) for f in files.values()]},
+            "recording": dict(result.recording, bad_channels=dict(result.bad_channels),
+                              channels=list(result.channels), preprocessing=list(result.preprocessing)),
+            "estimates": estimates, "selected": selected,
+        }
+    return results
+
+
+def _log_recording(stream, rec, result):
+    """Raw signals (decimated for display past 2·10⁶ values), α(t), A(t) and stability to Rerun."""
+    from .viz import rerun as rrv
+
+    if stream is None:
+        return
+    fs = rec.sfreq
+    lo, hi = int(round(result.t_start[0] * fs)), int(round(result.t_stop[-1] * fs))
+    used = rec.exclude(result.bad_channels) if result.bad_channels else rec
+    step = max(1, int(np.ceil((hi - lo) * used.n_channels / 2_000_000)))
+    rrv.log_signals(stream, used.get_data(lo, hi)[::step], fs / step, list(used.channels), t0=lo / fs)
+    rrv.log_estimates(stream, result.t_start, result.alpha, result.A, list(result.channels), sfreq=result.sfreq,
+                      onset=result.onset, offset=result.offset)
+    if result.long_memory_unstable is not None:
+        rrv.log_stability(stream, result.t_start, result.reed_radius, result.long_memory_unstable,
+                          sfreq=result.sfreq)
+
+
 # --------------------------------------------------------------------------- steering
 
 
@@ -243,9 +317,8 @@ def run_pipeline(p: Pipeline | str | os.PathLike, out, *, rerun: str | None = No
     try:
         est_results = {}
         if recordings:
-            from .batch import estimate_pipeline_recordings
             with stage("estimate", f"{len(recordings)} recording(s)"):
-                est_results = estimate_pipeline_recordings(
+                est_results = _estimate_recordings(
                     p, recordings, out, parallel=parallel or p.cohort.parallel,
                     scheduler=scheduler or p.cohort.scheduler, workers=workers or p.cohort.workers,
                     progress=progress, use_cache=use_cache, rerun=rec_stream)

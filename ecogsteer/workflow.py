@@ -2,7 +2,8 @@
 
 :func:`estimate_recording` streams the windows of a recording
 (:func:`ecogsteer.windows.iter_windows`: one read per window, never the whole
-file), fits each with :func:`ecogsteer.estimation.fit_window` and stacks the
+file), fits each with :func:`ecogsteer.estimation.fit_window` — chunk by
+chunk through :mod:`ecogsteer.batch`, serially or on Dask — and stacks the
 results in an :class:`EstimationResult`.  :func:`write_estimates` writes them
 atomically as ``estimates.npz``, ``windows.csv`` and ``estimation.json``
 (the contract of ``contracts.md``).
@@ -12,18 +13,16 @@ from __future__ import annotations
 
 import csv
 import io
-import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 
 from .atomic import atomic_savez, atomic_write_json, atomic_write_text
-from .estimation import DEFAULT_ALPHA_MAX, EstimationError, _frozen, fit_window
-from .io import Recording, RecordingError, read_recording
-from .windows import iter_windows, window_bounds
+from .estimation import DEFAULT_ALPHA_MAX, WAVELET_MEMORY, _frozen
+from .io import Recording, read_recording
 
-__all__ = ["EstimationResult", "estimate_recording", "write_estimates"]
+__all__ = ["EstimationResult", "estimate_recording", "as_estimation_result", "write_estimates"]
 
 
 @dataclass(frozen=True)
@@ -65,6 +64,11 @@ class EstimationResult:
         Input matrices (unknown inputs only); ``u_rms`` (W, p) and
         ``u_nonzero`` (W,) summarise the inputs (the inputs themselves are as
         long as the data and are not kept).
+    reed_radius : (W,) or None
+        Spectral radius of ``A + diag(α)`` (Reed-style one-step test).
+    long_memory_unstable : (W,) or None
+        Unstable zeros by the exact long-memory test (computed per window for
+        up to :data:`ecogsteer.batch.MAX_CHANNELS_PER_WINDOW_STABILITY` channels).
     """
 
     alpha: np.ndarray
@@ -92,13 +96,16 @@ class EstimationResult:
     B: np.ndarray | None = None
     u_rms: np.ndarray | None = None
     u_nonzero: np.ndarray | None = None
+    reed_radius: np.ndarray | None = None
+    long_memory_unstable: np.ndarray | None = None
 
     def __post_init__(self):
         W, n = np.shape(self.alpha)
         shapes = {"alpha": (W, n), "A": (W, n, n), "A_plus_diag_alpha": (W, n, n), "alpha_at_bound": (W, n),
                   "r2": (W, n), "r2_overall": (W,), "rank": (W,), "t_start": (W,), "t_stop": (W,),
                   "x_end": (W, n), "alpha_ci": (W, n, 2), "rel_err_persistence": (W,), "rel_err_var1": (W,),
-                  "B": (W, n, None), "u_rms": (W, None), "u_nonzero": (W,)}
+                  "B": (W, n, None), "u_rms": (W, None), "u_nonzero": (W,), "reed_radius": (W,),
+                  "long_memory_unstable": (W,)}
         dtypes = {"alpha_at_bound": bool, "rank": int}
         for key, shape in shapes.items():
             val = getattr(self, key)
@@ -128,20 +135,6 @@ def _open(path_or_recording, channels, n_channels, onset, offset, sfreq) -> Reco
                           offset=offset, sfreq=sfreq)
 
 
-def _n_windows(rec, window, step, t_min, t_max) -> int:
-    lo = 0 if t_min is None else int(round(float(t_min) * rec.sfreq))
-    hi = rec.n_samples if t_max is None else int(round(float(t_max) * rec.sfreq))
-    return len(window_bounds(hi - lo, rec.sfreq, window, step)[0])
-
-
-def _progress(iterable, total, enabled, desc):
-    if not enabled or not sys.stderr.isatty():
-        return iterable
-    from tqdm.auto import tqdm
-
-    return tqdm(iterable, total=total, desc=desc, unit="window", leave=False)
-
-
 def estimate_recording(path_or_recording, *, window: float = 1.0, step: float | None = None,
                        channels=None, n_channels: int | None = None, estimator: str = "profile",
                        memory=None, history=0, preprocessing=None, onset: float | None = None,
@@ -149,8 +142,14 @@ def estimate_recording(path_or_recording, *, window: float = 1.0, step: float | 
                        t_min: float | None = None, t_max: float | None = None,
                        alpha_max: float = DEFAULT_ALPHA_MAX, unknown_inputs: bool = False,
                        n_inputs: int | None = None, lam: float = 0.5, ci: bool = True,
-                       holdout: float = 0.2, progress: bool = True) -> EstimationResult:
+                       holdout: float = 0.2, progress: bool = True, parallel: str = "serial",
+                       scheduler: str | None = None, workers: int = 2, cache_dir=None,
+                       chunk_windows: int = 32) -> EstimationResult:
     """Fit a DTLFON to every window of a recording.
+
+    The windows are streamed from the file (one read per window, never the
+    whole file) and fitted chunk by chunk by :mod:`ecogsteer.batch`, serially
+    or on Dask distributed, optionally with an on-disk cache of finished chunks.
 
     Parameters
     ----------
@@ -166,13 +165,16 @@ def estimate_recording(path_or_recording, *, window: float = 1.0, step: float | 
         Seconds of samples before each window used as memory (0: zero
         history, as Reed et al.).
     preprocessing : Preprocessing, optional
-        Default: bad-channel detection and per-window demeaning.
+        Default: bad-channel detection and per-window demeaning.  Bad channels
+        are found once over the analysed stretch.
     onset, offset : float, optional
         Seizure marks (s), overriding the file's.
     t_min, t_max : float, optional
         Only windows inside this stretch (s).
     progress : bool
         Show a progress bar (only on a terminal).
+    parallel, scheduler, workers, cache_dir, chunk_windows
+        See :func:`ecogsteer.batch.estimate_windows`.
 
     Returns
     -------
@@ -184,55 +186,50 @@ def estimate_recording(path_or_recording, *, window: float = 1.0, step: float | 
         Unreadable file, or a window that cannot be fitted (the message names
         the file, the window, its time and the channel).
     """
+    from .batch import estimate_windows, prepare_job
+    from .preprocess import Preprocessing
+
     rec = _open(path_or_recording, channels, n_channels, onset, offset, sfreq)
-    onset = rec.onset if onset is None else float(onset)
-    offset = rec.offset if offset is None else float(offset)
-    windows = iter_windows(rec, window=window, step=step, history=history, preprocessing=preprocessing,
-                           t_min=t_min, t_max=t_max)
-    total = _n_windows(rec, window, step, t_min, t_max)
-    fits, t0, t1, x_end = [], [], [], []
-    names, fs, steps = None, None, ()
-    for w in _progress(windows, total, progress, rec.name):
-        names, fs, steps = w.channels, w.sfreq, w.steps
-        try:
-            fit = fit_window(w.data, estimator=estimator, memory=memory, history=w.history,
-                             alpha_max=alpha_max, unknown_inputs=unknown_inputs, n_inputs=n_inputs,
-                             lam=lam, ci=ci, holdout=holdout)
-        except EstimationError as exc:
-            msg = str(exc)
-            if exc.channels:
-                msg += f" (channel(s) {[names[c] for c in exc.channels]})"
-            raise RecordingError(f"{rec.name}: window {w.index} ({w.t_start:g} – {w.t_stop:g} s): {msg}") from None
-        fits.append(fit)
-        t0.append(w.t_start)
-        t1.append(w.t_stop)
-        x_end.append(w.data[-1])
-    detected = dict(steps[0].get("bad_channels", {})) if steps else {}
-    bads = {**rec.bad_channels, **detected}
-    used = set(names) | set(bads)
-    other = tuple(c for c in rec.raw.ch_names if c not in used)
-
-    def stack(key):
-        vals = [getattr(f, key) for f in fits]
-        return None if any(v is None for v in vals) else np.stack(vals)
-
-    u_rms = u_nz = None
-    if unknown_inputs:
-        u_rms = np.stack([np.sqrt(np.mean(f.u**2, axis=0)) for f in fits])
-        u_nz = np.array([np.count_nonzero(f.u) / f.u.size for f in fits])
-    settings = {"estimator": estimator, "memory": fits[0].memory, "alpha_max": fits[0].alpha_max,
-                "window": float(window), "step": float(window if step is None else step),
-                "history": history, "t_min": t_min, "t_max": t_max, "unknown_inputs": bool(unknown_inputs),
+    if onset is not None or offset is not None:
+        rec = replace(rec, onset=rec.onset if onset is None else float(onset),
+                      offset=rec.offset if offset is None else float(offset))
+    fit_kwargs = {"estimator": estimator, "memory": memory, "alpha_max": alpha_max,
+                  "unknown_inputs": unknown_inputs, "n_inputs": n_inputs, "lam": lam, "ci": ci, "holdout": holdout}
+    used, job, _ = prepare_job(rec, window=window, step=step, history=history,
+                               preprocessing=Preprocessing() if preprocessing is None else preprocessing,
+                               fit_kwargs=fit_kwargs, t_min=t_min, t_max=t_max)
+    est = estimate_windows(used, job, cache_dir=cache_dir, chunk_windows=chunk_windows, parallel=parallel,
+                           scheduler=scheduler, workers=workers, progress=progress, desc=rec.name)
+    if memory is None:  # the estimator's default, as fit_window resolves it
+        memory = None if estimator == "profile" else WAVELET_MEMORY
+    settings = {"estimator": estimator, "memory": None if memory == "full" else memory, "alpha_max": alpha_max,
+                "window": float(window),
+                "step": float(window if step is None else step), "history": history, "t_min": t_min,
+                "t_max": t_max, "unknown_inputs": bool(unknown_inputs),
                 "lam": float(lam) if unknown_inputs else None, "ci_level": 0.95 if ci else None,
                 "holdout": float(holdout)}
+    return as_estimation_result(est, used, job, settings)
+
+
+def as_estimation_result(est: dict, recording: Recording, job, settings: dict) -> EstimationResult:
+    """An :class:`EstimationResult` from the stacked window arrays of :func:`ecogsteer.batch.estimate_windows`."""
+    has_ci = not np.all(np.isnan(est["alpha_ci"]))
+    held = not np.all(np.isnan(est["rel_err_persistence"]))
+    used = set(recording.channels) | set(recording.bad_channels)
+    lm = est["long_memory_unstable"]
     return EstimationResult(
-        alpha=stack("alpha"), A=stack("A"), A_plus_diag_alpha=stack("A_plus_diag_alpha"),
-        alpha_ci=stack("alpha_ci"), alpha_at_bound=stack("alpha_at_bound"), r2=stack("r2"),
-        r2_overall=np.array([f.r2_overall for f in fits]), rel_err_persistence=stack("rel_err_persistence"),
-        rel_err_var1=stack("rel_err_var1"), rank=np.array([f.rank for f in fits]),
-        t_start=np.array(t0), t_stop=np.array(t1), x_end=np.stack(x_end), channels=names, sfreq=fs,
-        bad_channels=bads, other_channels=other, preprocessing=tuple(steps), onset=onset, offset=offset,
-        settings=settings, recording=rec.info_summary(), B=stack("B"), u_rms=u_rms, u_nonzero=u_nz)
+        alpha=est["alpha"], A=est["A"], A_plus_diag_alpha=est["A_plus_diag_alpha"],
+        alpha_ci=est["alpha_ci"] if has_ci else None, alpha_at_bound=est["alpha_at_bound"], r2=est["r2"],
+        r2_overall=est["r2_overall"], rel_err_persistence=est["rel_err_persistence"] if held else None,
+        rel_err_var1=est["rel_err_var1"] if held else None, rank=est["rank"], t_start=est["t_start"],
+        t_stop=est["t_stop"], x_end=est["x_end"], channels=tuple(recording.channels),
+        sfreq=job.sfreq if job.preprocessing.resample_to is None else job.preprocessing.resample_to,
+        bad_channels=dict(recording.bad_channels),
+        other_channels=tuple(c for c in recording.raw.ch_names if c not in used),
+        preprocessing=job.steps, onset=recording.onset, offset=recording.offset, settings=settings,
+        recording=recording.info_summary(), B=est.get("B"), u_rms=est.get("u_rms"),
+        u_nonzero=est.get("u_nonzero"), reed_radius=est["reed_radius"],
+        long_memory_unstable=None if np.any(np.isnan(lm)) else lm)
 
 
 def _csv(result: EstimationResult) -> str:
@@ -270,7 +267,8 @@ def write_estimates(out_dir, result: EstimationResult) -> dict:
               "channels": np.array(result.channels, dtype=str), "sfreq": np.float64(result.sfreq),
               "A_plus_diag_alpha": result.A_plus_diag_alpha, "alpha_at_bound": result.alpha_at_bound,
               "r2": result.r2, "r2_overall": result.r2_overall, "rank": result.rank, "x_end": result.x_end}
-    for key in ("alpha_ci", "rel_err_persistence", "rel_err_var1", "B", "u_rms", "u_nonzero"):
+    for key in ("alpha_ci", "rel_err_persistence", "rel_err_var1", "B", "u_rms", "u_nonzero", "reed_radius",
+                "long_memory_unstable"):
         if getattr(result, key) is not None:
             arrays[key] = getattr(result, key)
     for key in ("onset", "offset"):

@@ -199,6 +199,16 @@ def _memory_terms(alpha, alpha_d, P, n, memory_plant, memory_ctrl):
             MemoryTerm(-I if full else -P, alpha, memory_ctrl))
 
 
+def _controlled_loop(network, alpha_d, A_d, K, memory_plant, memory_ctrl) -> MemoryLoop:
+    n = network.n
+    A_d = as_matrix(A_d, "A_d", (n, n))
+    if K is None:
+        K = feedback_gain(network.A, A_d, network.B).K
+    _, P, _ = input_projector(network.B)
+    terms = _memory_terms(network.alpha, as_orders(alpha_d, "alpha_d"), P, n, memory_plant, memory_ctrl)
+    return MemoryLoop(network.A - network.B @ K, network.B, terms)
+
+
 def achieved_loop(network: DTLFON, alpha_d, A_d, K=None, memory=None) -> MemoryLoop:
     """The loop obtained by the Theorem-3 law with ``K`` (default ``K*``), errata 5.
 
@@ -208,14 +218,8 @@ def achieved_loop(network: DTLFON, alpha_d, A_d, K=None, memory=None) -> MemoryL
     *design model* that the controller and the reachability design share.
     When ``B`` has full row rank, ``P_B = I`` and this is ``N(α_d, A − BK, B)``.
     """
-    n = network.n
-    A_d = as_matrix(A_d, "A_d", (n, n))
-    if K is None:
-        K = feedback_gain(network.A, A_d, network.B).K
-    _, P, _ = input_projector(network.B)
     J = as_memory(memory)
-    terms = _memory_terms(network.alpha, as_orders(alpha_d, "alpha_d"), P, n, J, J)
-    return MemoryLoop(network.A - network.B @ K, network.B, terms)
+    return _controlled_loop(network, alpha_d, A_d, K, J, J)
 
 
 def closed_loop(network: DTLFON, alpha_d, A_d, K=None, memory=None) -> MemoryLoop:
@@ -226,14 +230,7 @@ def closed_loop(network: DTLFON, alpha_d, A_d, K=None, memory=None) -> MemoryLoo
     ``J``, so the loop differs from the design model by
     ``w[k] = −Σ_{J<j<=k} D^α_{j+1} x[k−j]`` (the plant's own memory tail).
     """
-    n = network.n
-    A_d = as_matrix(A_d, "A_d", (n, n))
-    if K is None:
-        K = feedback_gain(network.A, A_d, network.B).K
-    _, P, _ = input_projector(network.B)
-    J = as_memory(memory)
-    terms = _memory_terms(network.alpha, as_orders(alpha_d, "alpha_d"), P, n, None, J)
-    return MemoryLoop(network.A - network.B @ K, network.B, terms)
+    return _controlled_loop(network, alpha_d, A_d, K, None, as_memory(memory))
 
 
 def _compensation(alpha, alpha_d, x, memory):

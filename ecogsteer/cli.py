@@ -51,6 +51,13 @@ def _cmd_estimate(args) -> int:
         **({} if args.alpha_max is None else {"alpha_max": args.alpha_max}),
         unknown_inputs=args.unknown_inputs, ci=not args.no_ci, progress=not args.no_progress)
     files = write_estimates(args.out, result)
+    if args.export_problem:
+        from .selection import export_problem, select_models
+
+        pre, ictal = select_models(result, pre=args.pre, ictal=args.ictal)
+        path = export_problem(args.export_problem, pre, ictal, horizon=args.horizon,
+                              x0=pre.x_end * 1e6, name=Path(args.export_problem).stem)
+        print(f"steering problem (pre-ictal at {args.pre:+g} s -> ictal at {args.ictal:+g} s, states in µV): {path}")
     a = result.alpha
     print(f"{Path(args.recording).name}: {result.n_windows} windows x {a.shape[1]} channels, "
           f"alpha {a.min():.3f} … {a.max():.3f}, median R² {float(np.median(result.r2_overall)):.3f}; "
@@ -89,6 +96,11 @@ def _add_estimate_arguments(e) -> None:
     e.add_argument("--resample", type=float, default=None, metavar="HZ", help="resample to this rate")
     e.add_argument("--keep-bads", action="store_true", help="do not drop flat/non-finite/extreme channels")
     e.add_argument("--no-progress", action="store_true", help="no progress bar")
+    e.add_argument("--export-problem", default=None, metavar="FILE",
+                   help="also write the pre-ictal -> ictal steering problem (.toml/.json) for `ecogsteer steer`")
+    e.add_argument("--pre", type=float, default=-12.0, help="pre-ictal model time from the onset (s, default -12)")
+    e.add_argument("--ictal", type=float, default=48.0, help="ictal model time from the onset (s, default 48)")
+    e.add_argument("--horizon", type=int, default=100, help="horizon T of the exported problem (default 100)")
 
 
 def _cmd_run(args) -> int:

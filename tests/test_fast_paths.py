@@ -1,0 +1,226 @@
+"""Every fast path against its simple reference, on small cases (issue 5).
+
+* the divide-and-conquer engine (FFT and Toeplitz-BLAS block products, any
+  leaf length, cached and chunked Toeplitz blocks) against a brute-force
+  recursion with explicit matrix kernels and Gamma-function weights;
+* the Cholesky (well-conditioned) route of the minimum-energy input against
+  the thin-QR route and an explicit least-squares solve;
+* the reduced and condensed QP formulations against the full one.
+"""
+
+import numpy as np
+import pytest
+
+import ecogsteer.model as model
+import ecogsteer.reachability as reach
+from ecogsteer import energy
+from ecogsteer.model import DTLFON, MemoryLoop, MemoryTerm, propagate
+from ecogsteer.steering import achieved_loop, diagnose, input_projector
+
+from scipy.special import binom
+
+
+def psi(a, j):
+    """ψ(a, j) = (−1)^j C(a, j), the Grünwald–Letnikov weight (binomial series of (1 − z)^a)."""
+    return (-1.0) ** j * binom(a, j)
+
+
+def brute_propagate(loop, x0, F, J=None):
+    """x[k+1] = A x[k] + f[k] − Σ_{j<=min(k,J)} M_j x[k−j], M_j = Σ_r L_r diag(ψ(β_r, j+1)) explicitly."""
+    T, n = F.shape[0], loop.n
+    M = np.zeros((T, n, n))
+    for t in loop.terms:
+        L = np.eye(n) if t.L is None else t.L
+        for j in range(T if t.memory is None else min(T, t.memory + 1)):
+            M[j] += L @ np.diag([psi(b, j + 1) for b in t.order])
+    X = np.zeros((T + 1,) + np.shape(x0))
+    X[0] = x0
+    for k in range(T):
+        lags = range((k if J is None else min(k, J)) + 1)
+        X[k + 1] = loop.A @ X[k] + F[k] - sum(M[j] @ X[k - j] for j in lags)
+    return X
+
+
+def mixed_loop(rng, n, p=2):
+    L = rng.normal(size=(n, n)) * 0.2
+    return MemoryLoop(-0.4 * np.eye(n) + rng.normal(0, 0.1, (n, n)), rng.normal(size=(n, p)),
+                      (MemoryTerm(None, rng.uniform(0, 1, n)), MemoryTerm(L, rng.uniform(0, 1.5, n), memory=40),
+                       MemoryTerm(None, rng.uniform(0, 1, n), memory=150)))
+
+
+def relerr(a, b):
+    return np.abs(a - b).max() / np.abs(b).max()
+
+
+@pytest.mark.parametrize("merge", ["fft", "gemm", "auto"])
+@pytest.mark.parametrize("leaf", [1, 5, 32])
+def test_engine_block_products_match_brute_force(merge, leaf):
+    rng = np.random.default_rng(60)
+    loop = mixed_loop(rng, 3)
+    T = 200
+    F = rng.normal(size=(T, 3, 2))
+    X0 = rng.normal(size=(3, 2))
+    ref = brute_propagate(loop, X0, F)
+    X = np.empty((T + 1, 3, 2))
+    X[0] = X0
+    model._propagate_fast(loop, X, F, T, leaf=leaf, merge=merge)
+    assert relerr(X, ref) <= 1e-10
+
+
+@pytest.mark.parametrize("J", [0, 1, 7, 63, 64, 65, 120])
+def test_fast_path_with_truncated_memory_matches_brute_force(J):
+    rng = np.random.default_rng(61)
+    loop = mixed_loop(rng, 4)
+    T = 180
+    F = rng.normal(size=(T, 4))
+    x0 = rng.normal(size=4)
+    ref = brute_propagate(loop, x0, F, J)
+    assert relerr(propagate(loop, x0, F, memory=J, method="fft"), ref) <= 1e-10
+    assert relerr(propagate(loop, x0, F, memory=J, method="direct"), ref) <= 1e-10
+
+
+def test_wide_states_cached_and_chunked_toeplitz_blocks(monkeypatch):
+    # n·m >= 2048 takes the short leaves; tiny cache/chunk limits force the chunked Toeplitz build
+    rng = np.random.default_rng(62)
+    n, m, T = 16, 130, 150
+    loop = DTLFON(rng.uniform(0.1, 0.9, n), -0.5 * np.eye(n) + 0.1 * rng.normal(size=(n, n))).loop()
+    X0 = rng.normal(size=(n, m))
+    d = propagate(loop, X0, horizon=T, method="direct")
+    assert relerr(propagate(loop, X0, horizon=T, method="fft"), d) <= 1e-12
+    monkeypatch.setattr(model, "_TOEPLITZ_CACHE", 100)
+    monkeypatch.setattr(model, "_TOEPLITZ_CHUNK", 3000)
+    assert relerr(propagate(loop, X0, horizon=T, method="fft"), d) <= 1e-12
+    # the brute force on a few columns
+    assert relerr(propagate(loop, X0[:, :2], horizon=T, method="fft"),
+                  brute_propagate(loop, X0[:, :2], np.zeros((T, n, 2)))) <= 1e-10
+
+
+def test_fast_path_reports_divergence():
+    with pytest.raises(model.DivergenceError):
+        propagate(DTLFON([0.3], [[30.0]]).loop(), [1.0], horizon=400, method="fft")
+
+
+def explicit_min_norm(loop, x0, xd, T):
+    C = reach.reachability_matrix(loop, T, H=brute_propagate(loop, loop.B, np.zeros((T - 1,) + loop.B.shape)))
+    free = brute_propagate(loop, x0, np.zeros((T, loop.n)))[-1]
+    return np.linalg.lstsq(C, xd - free, rcond=None)[0], C
+
+
+def test_blockwise_products_match_explicit_matrix():
+    rng = np.random.default_rng(63)
+    loop = mixed_loop(rng, 4, p=3)
+    H = reach.impulse_blocks(loop, 30)
+    C = reach.reachability_matrix(loop, 30, H=H)
+    v, y = rng.normal(size=(30, 3)), rng.normal(size=4)
+    assert np.allclose(reach._apply_C(H, v), C @ v.ravel(), rtol=1e-13, atol=1e-13)
+    assert np.allclose(reach._apply_Ct(H, y).ravel(), C.T @ y, rtol=1e-13, atol=1e-13)
+    assert np.allclose(reach._gramian_chunked(H), C @ C.T, rtol=1e-13, atol=1e-12)
+
+
+def test_min_energy_cholesky_route_equals_qr_route_and_lstsq(monkeypatch):
+    rng = np.random.default_rng(64)
+    n, p, T = 5, 5, 40
+    net = DTLFON(rng.uniform(0.2, 0.8, n), -0.5 * np.eye(n) + 0.2 * rng.normal(size=(n, n)), rng.normal(size=(n, p)))
+    loop = net.loop()
+    x0, xd = rng.normal(size=n), rng.normal(size=n)
+    assert reach._well_conditioned_factor(reach.impulse_blocks(loop, T)) is not None
+    fast = reach.min_energy_input(loop, x0, xd, T)
+    v, _ = explicit_min_norm(loop, x0, xd, T)
+    assert relerr(fast.u_tilde.ravel(), v) <= 1e-10
+    monkeypatch.setattr(reach, "_CHOL_MAX_COND", 0.0)  # force the QR route
+    qr = reach.min_energy_input(loop, x0, xd, T)
+    assert relerr(fast.u_tilde, qr.u_tilde) <= 1e-10
+    assert fast.rank == qr.rank == n
+    assert fast.condition == pytest.approx(qr.condition, rel=1e-8)
+    assert np.allclose(fast.gramian, qr.gramian, rtol=1e-10, atol=1e-12 * np.abs(qr.gramian).max())
+
+
+def test_ill_conditioned_loop_takes_the_qr_route_and_keeps_terminal_accuracy():
+    rng = np.random.default_rng(65)
+    n, T = 4, 120
+    net = DTLFON(rng.uniform(0, 1, n), rng.normal(0, 0.6, (n, n)), rng.normal(size=(n, 2)))
+    loop = net.loop()
+    H = reach.impulse_blocks(loop, T)
+    assert reach._well_conditioned_factor(H) is None  # κ(W_T) > 1e8
+    x0, xd = rng.normal(size=n), rng.normal(size=n)
+    me = reach.min_energy_input(loop, x0, xd, T, H=H)
+    x = brute_propagate(loop, x0, me.u_tilde @ net.B.T)
+    assert np.linalg.norm(x[-1] - xd) <= 1e-8 * np.linalg.norm(xd)
+
+
+def qp_case(seed, n=3, T=25, alpha_shift=0.0, rank_deficient=False):
+    rng = np.random.default_rng(seed)
+    B = np.eye(n) + 0.3 * rng.normal(size=(n, n))
+    if rank_deficient:
+        B[:, -1] = 0.0
+    net = DTLFON(rng.uniform(0.2, 0.8, n), -0.4 * np.eye(n) + 0.2 * rng.normal(size=(n, n)), B)
+    ad = np.clip(rng.uniform(0.2, 0.8, n) + alpha_shift, 0, None)
+    Ad = -0.4 * np.eye(n) + 0.2 * rng.normal(size=(n, n))
+    feas = diagnose(net, ad, Ad)
+    law = dict(K=feas.K, Bp=input_projector(net.B)[0], alpha=net.alpha, alpha_d=ad)
+    return net, law, Ad, achieved_loop(net, ad, Ad, feas.K), rng.normal(size=n), rng.normal(size=n), T
+
+
+@pytest.mark.parametrize("seed,rank_deficient", [(70, False), (71, False), (72, True), (73, True)])
+def test_condensed_and_sparse_qp_equal_full_formulation(seed, rank_deficient):
+    net, law, Ad, loop, x0, xd, T = qp_case(seed, rank_deficient=rank_deficient)
+    base = dict(law, memory=None, u_tilde_max=None, objective="u", verbose=False)
+    free = energy._solve(loop, x0, xd, T, u_max=None, x_max=None, formulation="full", **base)
+    # x[0] = x0 and x[T] = xd are bounded too: keep them inside
+    x_max = max(0.95 * np.abs(free.x[1:-1]).max(), np.abs(x0).max(), np.abs(xd).max())
+    bounds = dict(u_max=0.8 * np.abs(free.u).max(), x_max=x_max)
+    sols = {f: energy._solve(loop, x0, xd, T, formulation=f, **base, **bounds) for f in ("full", "sparse", "auto")}
+    ref = sols["full"]
+    assert ref.feasible and np.abs(ref.u).max() >= bounds["u_max"] * (1 - 1e-6)  # the bound binds
+    for f in ("sparse", "auto"):
+        s = sols[f]
+        assert s.feasible
+        assert s.objective == pytest.approx(ref.objective, rel=1e-6)
+        assert np.allclose(s.u, ref.u, atol=1e-5 * np.abs(ref.u).max())
+        assert np.allclose(s.u_tilde, ref.u_tilde, atol=1e-5 * np.abs(ref.u_tilde).max())
+        assert np.abs(s.u).max() <= bounds["u_max"] * (1 + 1e-7)
+        assert np.abs(s.x).max() <= bounds["x_max"] * (1 + 1e-7)
+    # the condensed solution is a trajectory of the original network under its u (brute force)
+    x = brute_propagate(net.loop(), x0, sols["auto"].u @ net.B.T)
+    assert np.allclose(x, sols["auto"].x, atol=1e-10 * np.abs(x).max())
+    assert np.linalg.norm(x[-1] - xd) <= 1e-7 * np.linalg.norm(xd)
+    # a bound that binds harder still: the objective grows, bounds hold
+    tighter = dict(u_max=0.6 * np.abs(free.u).max(), x_max=bounds["x_max"])
+    a = energy._solve(loop, x0, xd, T, formulation="auto", **base, **tighter)
+    b = energy._solve(loop, x0, xd, T, formulation="full", **base, **tighter)
+    assert a.feasible == b.feasible
+    if a.feasible:
+        assert a.objective == pytest.approx(b.objective, rel=1e-6) and a.objective >= ref.objective
+
+
+def test_reduced_qp_on_u_tilde_and_truncated_memory_equal_full_formulation():
+    net, law, Ad, loop, x0, xd, T = qp_case(73)
+    kw = dict(law, verbose=False, x_max=None)
+    a = energy._solve(loop, x0, xd, T, memory=None, u_max=None, u_tilde_max=1.5, objective="u_tilde",
+                      formulation="auto", **kw)
+    b = energy._solve(loop, x0, xd, T, memory=None, u_max=None, u_tilde_max=1.5, objective="u_tilde",
+                      formulation="full", **kw)
+    assert a.feasible and b.feasible
+    assert a.objective == pytest.approx(b.objective, rel=1e-6)
+    assert np.allclose(a.u, b.u, atol=1e-5 * np.abs(b.u).max())
+    # truncated memory: the design loop is not the network's closed loop, no (x, u) shortcut
+    J = 6
+    loopJ = achieved_loop(net, law["alpha_d"], Ad, law["K"], memory=J)
+    assert energy._plant_loop(loopJ, law["K"], law["Bp"], law["alpha"], law["alpha_d"], J) is None
+    c = energy._solve(loopJ, x0, xd, T, memory=J, u_max=2.0, u_tilde_max=None, objective="u", formulation="auto", **kw)
+    d = energy._solve(loopJ, x0, xd, T, memory=J, u_max=2.0, u_tilde_max=None, objective="u", formulation="full", **kw)
+    assert c.feasible == d.feasible
+    if c.feasible:
+        assert c.objective == pytest.approx(d.objective, rel=1e-6)
+
+
+def test_condensed_qp_reports_infeasibility_like_the_full_formulation():
+    net, law, Ad, loop, x0, xd, T = qp_case(74)
+    kw = dict(law, memory=None, u_tilde_max=None, objective="u", verbose=False, x_max=None, u_max=1e-3)
+    a = energy._solve(loop, x0, xd, T, formulation="auto", **kw)
+    b = energy._solve(loop, x0, xd, T, formulation="full", **kw)
+    assert not a.feasible and not b.feasible and a.status == b.status == "infeasible"
+    # an initial state outside the state bound is infeasible at once
+    c = energy._solve(loop, x0, xd, T, formulation="auto",
+                      **dict(kw, u_max=None, x_max=0.5 * np.abs(x0).max()))
+    assert not c.feasible

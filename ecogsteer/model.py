@@ -332,7 +332,7 @@ _BUILD_PER_ENTRY = 5e-10   # writing one Toeplitz entry
 _FFT_PER_POINT = 6e-9      # one real FFT, per transformed sample and channel
 _FFT_PER_POINT_WIDE = 1.3e-8  # the same when n·m is large (cache misses)
 _CALL_OVERHEAD = 3e-5
-_TOEPLITZ_CACHE = 2 ** 21  # entries of one reusable Toeplitz block kept for the whole run
+_TOEPLITZ_CACHE = 2 ** 23  # entries of one reusable Toeplitz block kept for the whole run
 _TOEPLITZ_CHUNK = 2 ** 22  # entries of one Toeplitz block built at a time
 _LEAF_WIDE = 8             # leaf length when n·m >= _WIDE (short in-leaf sums)
 _WIDE = 2048

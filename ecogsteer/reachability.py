@@ -170,7 +170,7 @@ def _well_conditioned_factor(H):
         return None
     s = linalg.svd(R, compute_uv=False, check_finite=False)
     if s[-1] > 0 and (s[0] / s[-1]) ** 2 <= _CHOL_MAX_COND:
-        return R, W
+        return R, W, (s[0] / s[-1]) ** 2
     return None
 
 
@@ -191,7 +191,8 @@ def min_energy_input(loop: MemoryLoop, x0, xd, horizon: int, memory=None,
     condition number are those of ``S²``.  When ``rank W_T < n`` the target is
     not reachable and the result is the least-squares compromise of minimum
     norm (``reachable`` is False).  Steps of iterative refinement with ``C_T``
-    applied blockwise (``refine``, at least two on the Cholesky route) polish
+    applied blockwise (``refine``; at least two on the Cholesky route when
+    ``κ(W_T) > 1e4``) polish
     the terminal residual to rounding level.
 
     Parameters
@@ -217,8 +218,9 @@ def min_energy_input(loop: MemoryLoop, x0, xd, horizon: int, memory=None,
     factor = _well_conditioned_factor(H)
     if factor is not None:
         # semi-normal equations: ũ = C_Tᵀ V S⁻² Vᵀ b, C_T applied blockwise
-        R, W = factor
-        Ct, steps = None, max(refine, 2)
+        R, W, kappa = factor
+        # the first solve is accurate to O(ε κ(W_T)); one more step when that is not tiny
+        Ct, steps = None, refine if kappa <= 1e4 else max(refine, 2)
     else:
         # fast-growing loops: thin Householder QR of C_Tᵀ, ũ = Q U S⁻¹ Vᵀ b
         Ct = np.ascontiguousarray(H[::-1].transpose(0, 2, 1)).reshape(T * p, n)  # C_Tᵀ, time order

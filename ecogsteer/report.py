@@ -560,12 +560,12 @@ exact for the fractional model. When they disagree, the exact test decides.</p>
 """
 
 _HEADINGS = {
-    "recording": "1. The recording",
-    "alpha": "2. Fractional order α(t) and the seizure",
-    "models": "3. Pre-ictal vs ictal model",
-    "stability": "4. Stability",
-    "steering": "5. Steering: feasibility and results",
-    "limits": "6. Limits of the estimates",
+    "recording": "The recording",
+    "alpha": "Fractional order α(t) and the seizure",
+    "models": "Pre-ictal vs ictal model",
+    "stability": "Stability",
+    "steering": "Steering: feasibility and results",
+    "limits": "Limits of the estimates",
     "figures": "Additional figures",
 }
 
@@ -650,9 +650,13 @@ def build_report(out_html, *, title: str, recording=None, estimates=None, models
     figs = [_figure(f, str(caption)) for caption, f in (figures or {}).items()]
     present = {"recording": rec, "alpha": est, "models": mod, "stability": stability,
                "steering": steer, "limits": lim, "figures": figs}
-    toc = [(key, _HEADINGS[key]) for key, v in present.items() if v]
+    shown = [key for key, v in present.items() if v]
+    # number the sections that are present, in order ("Additional figures" stays unnumbered)
+    headings = {key: (f"{i}. {_HEADINGS[key]}" if key != "figures" else _HEADINGS[key])
+                for i, key in enumerate(shown, 1)}
+    toc = [(key, headings[key]) for key in shown]
     html = _environment().from_string(_TEMPLATE).render(
-        title=str(title), version=__version__, headings=_HEADINGS, toc=toc,
+        title=str(title), version=__version__, headings=headings, toc=toc,
         generated=_dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC"),
         recording=rec, estimates=est, models=mod, stability=stability, steering=steer,
         limits=lim, figures=figs,

@@ -277,7 +277,7 @@ def test_sections_are_optional(tmp_path):
     assert "<h2>" not in html.split("</nav>")[1] and "<img" not in html
     html = R.build_report(tmp_path / "steer.html", title="s", steering=[_steering_item()]).read_text()
     heads = re.findall(r"<h2>([^<]+)</h2>", html)
-    assert heads == ["Contents", "5. Steering: feasibility and results", "6. Limits of the estimates"]
+    assert heads == ["Contents", "1. Steering: feasibility and results", "2. Limits of the estimates"]
     assert html.count("<img") == 1
 
 

@@ -119,6 +119,7 @@ def _estimate_recordings(p: Pipeline, recordings, out: Path, *, parallel, schedu
     (one recording) or ``out/<name>/`` (a cohort).
     """
     from .selection import select_models
+    from .viz import rerun as rrv
     from .workflow import estimate_recording, write_estimates
 
     results = {}
@@ -141,6 +142,9 @@ def _estimate_recordings(p: Pipeline, recordings, out: Path, *, parallel, schedu
                                  "t_start": m.t_start, "t_stop": m.t_stop, "windows": list(m.windows),
                                  "state": m.x_end * 1e6}  # steering states in µV
         _log_recording(rerun, rec, result)
+        if selected:
+            for key in ("pre", "ictal"):
+                rrv.log_network(rerun, f"/network/{name}/{key}", selected[key]["A"], list(result.channels))
         estimates = {"t_start": result.t_start, "t_stop": result.t_stop, "alpha": result.alpha, "A": result.A,
                      "r2": result.r2_overall, "channels": list(result.channels), "sfreq": result.sfreq,
                      "reed_radius": result.reed_radius}

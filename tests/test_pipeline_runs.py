@@ -50,7 +50,7 @@ def test_demo_pipeline(tmp_path):
     paths, rows = rrd_rows(out / "recording.rrd")
     for e in ("/ecog/raw", "/model/alpha", "/model/A", "/steering/pre_to_ictal/x/achieved",
               "/steering/pre_to_ictal/x/target", "/steering/pre_to_ictal/u", "/steering/pre_to_ictal/u_tilde",
-              "/steering/pre_to_ictal/K"):
+              "/steering/pre_to_ictal/K", "/network/simulated/pre", "/network/simulated/ictal"):
         assert e in paths, e
     assert rows["/ecog/raw"] == 120 * 512 and rows["/model/alpha"] == 120
     assert rows["/steering/pre_to_ictal/x/achieved"] == 101 and rows["/steering/pre_to_ictal/u"] == 100

@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .energy import solve_energy_qp
-from .model import DivergenceError, propagate, simulate, stability_long_memory, stability_reed
+from .model import DivergenceError, propagate, simulate
 from .problem import SteeringProblem
 from .reachability import impulse_blocks, min_energy_input, transition_matrices
 from .steering import (RTOL, Feasibility, _compensation, achieved_loop, closed_loop, combined_input,

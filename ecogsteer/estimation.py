@@ -652,65 +652,67 @@ def heuristic_B(A, n_inputs: int | None = None, threshold: float = 0.01, tol: fl
 
 
 def _admm_rows(AtbM, rhoM, rho, kappa, c0, reltol, max_iter):
-    """Lasso ADMM for the rows of ``AtbM = (M Bᵀ y_t)_t``; returns each row's z and iteration count."""
+    """Lasso ADMM for the rows of ``AtbM = (M Bᵀ y_t)_t``; returns each row's z and iteration count.
+
+    The rows iterate in blocks of ``_ADMM_BLOCK`` iterations without tests: the
+    iterates ``x, z, w`` of the block are kept in one buffer, so that after the
+    block the residuals ``r = x − z``, ``s = z − z_old`` and the five norms of the
+    stopping rule are computed for every iteration and row at once (one
+    ``einsum``), each row's first iteration that meets its rule is found and its
+    ``z`` taken from the buffer.  Rows are independent, so iterating a finished
+    row further changes nothing else; finished rows are dropped between blocks.
+    Since ``v = x + w`` gives ``z = v − clip(v, −κ, κ)`` and ``w_new = v − z =
+    clip(v, −κ, κ)``, one iteration is a product, an addition and a clip.
+    """
     T, p = AtbM.shape
-    out = np.zeros((T, p))
+    out = np.empty((T, p))
     iters = np.full(T, max_iter)
-    # The rows iterate in blocks of `block` iterations without tests; the norms
-    # of every iteration are kept, and after the block each row's first
-    # iteration that meets its stopping rule is found and its z taken from the
-    # block.  Rows are independent, so iterating a finished row further changes
-    # nothing else; finished rows are dropped from the work arrays between blocks.
-    block = _ADMM_BLOCK
     idx = np.arange(T)
-    buf = np.zeros((4, T, p))  # x − z, z − z_old, x, w
-    zb = np.zeros((block + 1, T, p))  # z of the block's iterations; zb[0]: before the block
-    nrm = np.empty((block, 4, T))
-    nz = np.empty((block, T))
-    t = np.empty((T, p))
-    c = np.empty((T, p))
     k0 = 0
-    while k0 < max_iter and idx.size:
-        nb = min(block, max_iter - k0)
-        xz, dz, x, w = buf
+    buf = nrm = None
+    z = w = None  # the state (z, w) between blocks; zero at the start
+    while idx.size:
+        nb = min(_ADMM_BLOCK, max_iter - k0)
+        m = idx.size
+        if buf is None or buf.shape[1:3] != (nb + 1, m):
+            buf = np.empty((5, nb + 1, m, p))  # x, z, w, r, s; slot 0: before the block
+            nrm = np.empty((5, nb, m))
+            v = np.empty((m, p))
+        X, Z, W, R, S = buf
+        if z is None:
+            Z[0] = 0.0
+            W[0] = 0.0
+        else:
+            Z[0], W[0] = z, w
         for b in range(nb):
-            zold, z = zb[b], zb[b + 1]
-            np.subtract(zold, w, out=t)
-            np.matmul(t, rhoM, out=x)
-            x += AtbM
-            np.add(x, w, out=t)  # v = x + w
-            np.clip(t, -kappa, kappa, out=c)
-            np.subtract(t, c, out=z)  # S_κ(v) = v − clip(v, −κ, κ)
-            np.subtract(z, zold, out=dz)
-            np.subtract(x, z, out=xz)
-            w += xz
-            np.einsum("ktp,ktp->kt", buf, buf, out=nrm[b])
-            np.einsum("tp,tp->t", z, z, out=nz[b])
-        nr = np.sqrt(nrm[:nb])
-        ok = ((nr[:, 0] < c0 + reltol * np.maximum(nr[:, 2], np.sqrt(nz[:nb])))
-              & (rho * nr[:, 1] < c0 + reltol * (rho * nr[:, 3])))  # (nb, T)
+            np.subtract(Z[b], W[b], out=v)
+            np.matmul(v, rhoM, out=X[b + 1])  # x = M Bᵀy + ρ M (z − w)
+            X[b + 1] += AtbM
+            np.add(X[b + 1], W[b], out=v)  # v = x + w
+            np.clip(v, -kappa, kappa, out=W[b + 1])  # w_new
+            np.subtract(v, W[b + 1], out=Z[b + 1])  # z = S_κ(v)
+        np.subtract(X[1:], Z[1:], out=R[1:])
+        np.subtract(Z[1:], Z[:-1], out=S[1:])
+        np.einsum("kbtp,kbtp->kbt", buf[:, 1:], buf[:, 1:], out=nrm)
+        nr = np.sqrt(nrm, out=nrm)  # ‖x‖, ‖z‖, ‖w‖, ‖r‖, ‖s‖ per iteration and row
+        ok = ((nr[3] < c0 + reltol * np.maximum(nr[0], nr[1]))
+              & (rho * nr[4] < c0 + reltol * (rho * nr[2])))  # (nb, m)
         fin = ok.any(axis=0)
         first = np.argmax(ok, axis=0)
         rows = np.flatnonzero(fin)
-        out[idx[rows]] = zb[first[rows] + 1, rows]
+        out[idx[rows]] = Z[first[rows] + 1, rows]
         iters[idx[rows]] = k0 + first[rows] + 1
         k0 += nb
-        keep = ~fin
         if k0 >= max_iter:
-            out[idx[keep]] = zb[nb, keep]
+            keep = np.flatnonzero(~fin)
+            out[idx[keep]] = Z[nb, keep]
             break
-        if rows.size:  # drop the finished rows; the state is (w, z)
+        if rows.size:
+            keep = np.flatnonzero(~fin)
             idx, AtbM = idx[keep], AtbM[keep]
-            buf = np.ascontiguousarray(buf[:, keep])
-            z_last = zb[nb, keep]
-            zb = np.empty((block + 1, idx.size, p))
-            zb[0] = z_last
-            nrm = np.empty((block, 4, idx.size))
-            nz = np.empty((block, idx.size))
-            t = np.empty((idx.size, p))
-            c = np.empty((idx.size, p))
+            z, w = Z[nb, keep], W[nb, keep]
         else:
-            zb[0] = zb[nb]
+            z, w = Z[nb].copy(), W[nb].copy()
     return out, iters
 
 

@@ -267,7 +267,8 @@ def propagate(loop: MemoryLoop, x0, forcing=None, horizon: int | None = None,
         if not np.all(np.isfinite(F)):
             raise ValueError("forcing contains non-finite values")
         T = F.shape[0]
-    X = np.empty((T + 1, n, m))
+    # zeros: the fast path accumulates into the future states (calloc'd pages need no pass)
+    X = np.zeros((T + 1, n, m)) if F is None else np.empty((T + 1, n, m))
     X[0] = X0
     if T:
         n_lags = T if J is None else min(T, J + 1)
@@ -446,7 +447,8 @@ def _propagate_fast(loop, X, F, n_lags, leaf=None, merge="auto"):
     # The diagonal channel is subtracted from the future states themselves (X[k+1]
     # holds f[k] − the memory sums known so far); a matrix channel r collects its
     # sums in acc[r][:, T−1−k] and gets its L applied at step k.
-    X[1:] = 0.0 if F is None else F
+    if F is not None:  # else X[1:] is zero already (see propagate)
+        X[1:] = F
     acc = [None if L is None else np.zeros((n, T, m)) for L, _ in chans]
     products = _BlockProducts(chans, n, m, T, merge)
     if leaf is None:

@@ -211,9 +211,12 @@ def min_energy_input(loop: MemoryLoop, x0, xd, horizon: int, memory=None,
     x0 = np.asarray(x0, float)
     xd = np.asarray(xd, float)
     if H is None:
-        H = impulse_blocks(loop, horizon, memory)
+        # one pass for both: the columns [B | x0] give G_k B (k < T) and G_T x0
+        X = propagate(loop, np.column_stack([loop.B, x0]), horizon=horizon, memory=memory)
+        H, free = X[:-1, :, :-1], X[-1, :, -1].copy()
+    else:
+        free = propagate(loop, x0, horizon=horizon, memory=memory)[-1]
     T, _, p = H.shape
-    free = propagate(loop, x0, horizon=horizon, memory=memory)[-1]
     b = xd - free
     factor = _well_conditioned_factor(H)
     if factor is not None:

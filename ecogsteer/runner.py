@@ -21,11 +21,10 @@ recording (``DIR/<recording>/…`` for cohorts), ``steering.npz``/``summary.json
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
 import os
 import time
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -47,24 +46,15 @@ class _Stage:
     detail: str = ""
 
 
-class _Timer:
-    def __init__(self, stages):
-        self.stages = stages
-
-    def __call__(self, name, detail=""):
-        timer = self
-
-        class _Ctx:
-            def __enter__(self):
-                self.t = time.perf_counter()
-                log.info("stage %s%s", name, f": {detail}" if detail else "")
-                return self
-
-            def __exit__(self, *exc):
-                timer.stages.append(_Stage(name, time.perf_counter() - self.t, detail))
-                return False
-
-        return _Ctx()
+@contextmanager
+def _stage(stages: list, name: str, detail: str = ""):
+    """Log a stage and record how long it took."""
+    log.info("stage %s%s", name, f": {detail}" if detail else "")
+    t = time.perf_counter()
+    try:
+        yield
+    finally:
+        stages.append(_Stage(name, time.perf_counter() - t, detail))
 
 
 # --------------------------------------------------------------------------- data
@@ -296,7 +286,10 @@ def run_pipeline(p: Pipeline | str | os.PathLike, out, *, rerun: str | None = No
     if mode == "connect" and not url:
         raise PipelineError("--rerun connect needs a URL (e.g. rerun+http://127.0.0.1:9876/proxy)")
     stages: list[_Stage] = []
-    stage = _Timer(stages)
+
+    def stage(name, detail=""):
+        return _stage(stages, name, detail)
+
     rrd = out / "recording.rrd" if mode == "save" else None
     run = {"pipeline": p.name, "ecogsteer": __version__, "recordings": {}, "steering": {}, "files": []}
 

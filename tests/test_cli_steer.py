@@ -8,7 +8,6 @@ import numpy as np
 import pytest
 
 from ecogsteer.cli import main
-from ecogsteer.paper import TOY
 from ecogsteer.results import read_steering
 
 from test_model import brute_simulate

@@ -8,7 +8,7 @@ from ecogsteer.model import DTLFON
 from ecogsteer.paper import HUP64, TOY
 from ecogsteer.problem import SteeringProblem
 
-from helpers_core import brute_closed_loop, psi
+from helpers_core import brute_closed_loop
 from test_model import brute_simulate
 
 

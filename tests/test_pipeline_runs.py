@@ -2,7 +2,6 @@
 a killed and restarted cohort run, and no patient identifiers in any output."""
 
 import datetime
-import json
 import re
 import os
 import signal
@@ -13,7 +12,6 @@ from pathlib import Path
 
 import mne
 import numpy as np
-import pytest
 from rerun.chunk import RrdReader
 
 from ecogsteer.model import DTLFON, simulate

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from ecogsteer.model import DTLFON, MemoryLoop, propagate
+from ecogsteer.model import DTLFON, propagate
 from ecogsteer.reachability import (gramian, gramian_info, impulse_blocks, min_energy_input,
                                     reachability_matrix, transition_matrices)
 

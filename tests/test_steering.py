@@ -45,7 +45,6 @@ def test_lemma1_recursion_cross_checks_weight_difference(beta, dbeta):
     # Lemma 1 (δβ >= 0): ψ(β+δβ, j) = ψ(β, j) + ψ(δβ, j) + e_j  ⇔  D̃_j = ψ(δβ, j) + e_j
     e = lemma1_residual([beta], [dbeta], 40)[:, 0]
     Dt = memory_difference([beta], [beta + dbeta], 40)[:, 0]
-    j = np.arange(1, 40)
     assert np.allclose(Dt[1:], gl_weights([dbeta], 40)[1:, 0] + e[1:], atol=1e-14)
     if beta == 0 or dbeta == 0:  # Remark: no cross products
         assert np.allclose(e, 0)
@@ -65,10 +64,8 @@ def test_toy_diagnosis_names_failing_conditions():
 
 def test_naive_paper_law_misses_toy_target():
     # errata 5: least-squares K, B⁺ and the Theorem-4 input of the *target* network reach ≈ (5.06, 4.80, 2.64)
-    from ecogsteer.model import DTLFON as N
     from ecogsteer.reachability import min_energy_input
-    net = N(TOY["alpha"], TOY["A"], TOY["B"])
-    target = N(TOY["alpha_d"], TOY["A_d"], TOY["B"])
+    target = DTLFON(TOY["alpha_d"], TOY["A_d"], TOY["B"])
     me = min_energy_input(target.loop(), TOY["x0"], TOY["xd"], 150)
     K = feedback_gain(TOY["A"], TOY["A_d"], TOY["B"]).K
     x, _ = brute_closed_loop(TOY["alpha"], TOY["A"], TOY["B"], TOY["alpha_d"], K, TOY["x0"], me.u_tilde)

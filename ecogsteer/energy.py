@@ -16,6 +16,15 @@ constraints, so every constraint row is sparse (the memory convolutions give
 (errata 7): ``|u[k]|_∞ <= u_max`` (the physically meaningful default),
 ``|ũ[k]|_∞ <= ũ_max`` and ``|x[k]|_∞ <= x_max`` are linear, so the problem is
 a convex QP; the objective is ``Σ‖u‖²`` (default) or ``Σ‖ũ‖²`` (the paper's).
+
+:func:`solve_energy_qp` keeps only the variables the problem needs.  With full
+memory and only ``u`` in the objective and bounds, the design loop is the
+original network's closed loop, so the QP is posed on ``(x, u)`` with the
+network's diagonal memory, and condensed on ``u`` (``x = x_free + Φ u``) with
+the state bounds added by constraint generation: the Hessian is diagonal and
+only the terminal and the violated state-bound rows are dense, instead of the
+dense ``Tn × Tn`` block that the memory convolution rows cause in the KKT
+factor.  The full form above is kept as the reference.
 """
 
 from __future__ import annotations

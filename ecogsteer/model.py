@@ -15,8 +15,11 @@ achieved loop with a rank-deficient ``B`` has two terms with the projections
 One engine, :func:`propagate`, runs all of them: simulation under an input,
 free responses ``G_k x0`` and the blocks ``G_k B`` of the reachability matrix
 (state of shape ``(n, m)``).  The fast path is an online (divide-and-conquer)
-FFT convolution of the memory term, ``O(T log² T)``; ``method="direct"`` is the
-plain ``O(T²)`` loop kept as the reference.
+convolution of the memory term whose block products are done by FFT or as
+Toeplitz matrix products (BLAS), whichever is cheaper for the block shape —
+``O(T log² T)`` for long horizons and narrow states, BLAS-bound for wide ones
+such as ``G_k B``; ``method="direct"`` is the plain ``O(T²)`` loop kept as the
+reference.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy import fft as sp_fft
+from scipy.linalg import blas
 
 from .fractional import as_orders, gl_weights
 
@@ -230,10 +234,12 @@ def propagate(loop: MemoryLoop, x0, forcing=None, horizon: int | None = None,
         Keep lags ``j = 0 … J`` of the memory sum.
     method : {"auto", "fft", "direct"}
         ``"fft"``: the fast path, an online (divide-and-conquer) convolution of
-        the memory term in which every block product is done either by FFT or
-        as a Toeplitz matrix product (BLAS), whichever is cheaper for its size:
-        ``O(T log² T)`` for long horizons.  ``"direct"``: the plain ``O(T²)``
-        loop (reference).  ``"auto"`` picks direct for short memory.
+        the memory term in which every block product is done by FFT or by BLAS
+        (explicit Toeplitz blocks near the diagonal and, for states with many
+        columns, interpolated far-lag blocks checked to 1e-14 against the
+        exact weights), whichever is cheaper for its size; ``O(T log² T)`` for
+        long horizons.  ``"direct"``: the plain ``O(T²)`` loop (reference).
+        ``"auto"`` picks direct for short memory.
 
     Returns
     -------
@@ -306,37 +312,71 @@ def _propagate_direct(loop, X, F, n_lags):
 
 
 def _lag_channels(loop, n_lags, T):
-    """Memory convolution channels ``[(L, w)]``: ``w[j]`` weighs lag ``j`` (``w[0] = 0``).
+    """Memory convolution channels ``[(L, w, smooth)]``: ``w[j]`` weighs lag ``j`` (``w[0] = 0``).
 
     ``w`` has ``T + 1`` rows, zero from lag ``n_lags`` on, so any block of lags
     can be sliced without bounds checks.  Terms with ``L = I`` act through the
     same diagonal convolution and are summed into one channel; every matrix
     term keeps its own (its ``L`` is applied after the convolution).
+    ``smooth = (lo, hi)``: on lags ``lo <= j < hi`` every weight of the channel
+    is the restriction of a function analytic for ``Re j > max β``,
+    ``ψ(β, j) = Γ(j − β) / (Γ(−β) Γ(j + 1))`` (no truncation inside).
     """
-    diag, mats = None, []
+    groups = {}
     for t, w in zip(loop.terms, _memory_weights(loop, n_lags)):
-        ext = np.zeros((T + 1, loop.n))
-        ext[1:n_lags] = w[1:]
-        if t.L is not None:
-            mats.append((t.L, ext))
-        elif diag is None:
-            diag = ext
-        else:
-            diag += ext
-    return ([(None, diag)] if diag is not None else []) + mats
+        key = None if t.L is None else id(t)
+        if key not in groups:
+            groups[key] = [t.L, np.zeros((T + 1, loop.n)), 0.0, n_lags]
+        g = groups[key]
+        g[1][1:n_lags] += w[1:]
+        g[2] = max(g[2], float(t.order.max()) if t.order.size else 0.0)
+        if t.memory is not None:
+            g[3] = min(g[3], t.memory + 1)
+    keys = ([None] if None in groups else []) + [k for k in groups if k is not None]
+    return [(groups[k][0], groups[k][1], (int(np.ceil(groups[k][2])) + 2, groups[k][3])) for k in keys]
 
 
 # Rough single-core costs (seconds) that choose FFT or BLAS for each block product.
 _GEMM_PER_FMA = 7e-11      # Toeplitz block times a block of states (BLAS, per multiply-add)
+_GEMM_PER_FMA_BIG = 5e-11  # one large product shared by all rows (interpolated blocks)
 _GEMV_PER_ENTRY = 4e-10    # floor per Toeplitz entry when the state is narrow (memory bound)
 _BUILD_PER_ENTRY = 5e-10   # writing one Toeplitz entry
 _FFT_PER_POINT = 6e-9      # one real FFT, per transformed sample and channel
 _FFT_PER_POINT_WIDE = 1.3e-8  # the same when n·m is large (cache misses)
 _CALL_OVERHEAD = 3e-5
 _TOEPLITZ_CACHE = 2 ** 23  # entries of one reusable Toeplitz block kept for the whole run
+_TOEPLITZ_CACHE_TOTAL = 2 ** 24  # entries of all of them (128 MB)
 _TOEPLITZ_CHUNK = 2 ** 22  # entries of one Toeplitz block built at a time
 _LEAF_WIDE = 8             # leaf length when n·m >= _WIDE (short in-leaf sums)
 _WIDE = 2048
+_LOWRANK_MIN = 96          # smallest side of a sub-block that is interpolated
+_LOWRANK_NODES = 24        # interpolation nodes per side
+_LOWRANK_TOL = 1e-14       # largest interpolation error allowed, relative to the block's largest weight
+_LOWRANK_ETA = 0.8         # admissible: distance of the lags from the singularity >= η · block side
+_LOWRANK_MIN_COLUMNS = 8   # interpolated sub-blocks only for states with this many columns
+
+
+def _interpolation_matrix(g, r):
+    """Lagrange basis ``U (g, q)`` on distinct integer nodes near the Chebyshev points of ``[0, g−1]``.
+
+    ``f(t) ≈ Σ_q U[t, q] f(t_q)`` for ``t = 0 … g−1`` (barycentric form, exact at
+    the nodes); returns ``(U, nodes)``.
+    """
+    x = (g - 1) * (1.0 - np.cos(np.pi * (np.arange(r) + 0.5) / r)) / 2.0
+    nodes = np.unique(np.rint(x).astype(int))
+    d = (nodes[:, None] - nodes[None, :]).astype(float)
+    np.fill_diagonal(d, 1.0)
+    logw = -np.log(np.abs(d)).sum(axis=1)
+    bw = np.sign(np.prod(np.sign(d), axis=1)) * np.exp(logw - logw.max())
+    t = np.arange(g)
+    diff = (t[:, None] - nodes[None, :]).astype(float)
+    hit = diff == 0
+    diff[hit] = 1.0
+    U = bw / diff
+    U /= U.sum(axis=1, keepdims=True)
+    rows = np.flatnonzero(hit.any(axis=1))
+    U[rows] = hit[rows]
+    return U, nodes
 
 
 class _BlockProducts:
@@ -344,67 +384,184 @@ class _BlockProducts:
 
     For a merge of the divide-and-conquer, inputs ``x[s0 … mid−1]`` and outputs
     ``k = mid … out_hi−1`` (``h_out <= h_in``): ``c[k] += Σ_s w[k − s] ∘ x[s]``
-    for every channel.  The lags involved are ``1 … out_hi−1−s0``; the product
-    is done either
+    for every channel, i.e. the Toeplitz block ``T_i[t, s] = w_i[h_in + t − s]``
+    (lags ``1 … h_in + h_out − 1``) applied to the states.  It is done either
 
     * as an FFT convolution of length ``N >= h_in + h_out`` (the circular
       wrap-around only touches outputs that are not used), the kernel spectra
       cached per block shape, or
-    * as a batched BLAS product with the explicit Toeplitz blocks
-      ``T_i[t, s] = w_i[h_in + t − s]``, one per row ``i``, stored with their
-      rows reversed (so that each row is a contiguous window of the reversed
-      kernel) and cached per ``h_in`` when small;
+    * by BLAS on a hierarchical partition of the block: the sub-blocks near the
+      diagonal (small lags) as explicit Toeplitz blocks, one per row ``i``; the
+      sub-blocks whose lags stay away from the singularity of
+      ``ψ(β, j) = Γ(j − β)/(Γ(−β) Γ(j + 1))`` (analytic for ``Re j > β``) by
+      polynomial interpolation in both indices on integer near-Chebyshev nodes,
+      ``T_i ≈ U_t F_i U_sᵀ`` with ``F_i`` the exact weights at the nodes, so
+      that the products with ``U_sᵀ`` and ``U_t`` are single large BLAS calls
+      shared by all rows.  Every interpolated sub-block is checked against the
+      exact weights on its first, middle and last rows and columns (all of
+      them, for every channel and state row) and done explicitly when its
+      error exceeds ``1e-14`` of its largest weight (or when a term's memory
+      ends inside it);
 
-    whichever the cost model says is cheaper for the block shape.  The sums are
-    kept as ``acc[r][i, T−1−k, :]`` (row-major, time reversed), the layout in
-    which a reversed-row Toeplitz product adds contiguously.
+    whichever the cost model says is cheaper for the block shape.  Matrix
+    channels keep their sums as ``acc[r][i, T−1−k, :]`` (row-major, time
+    reversed), the diagonal channel subtracts them from the future states.
     """
 
     def __init__(self, chans, n, m, T, merge="auto"):
         self.chans, self.n, self.m, self.T, self.merge = chans, n, m, T, merge
-        self._spectra, self._toeplitz, self._buffers = {}, {}, {}
+        self.order_max = max((s[0] - 2 for _, _, s in chans), default=0)
+        self._spectra, self._toeplitz, self._buffers, self._plans, self._lowrank = {}, {}, {}, {}, {}
+        self._cached = 0  # entries held in self._toeplitz
+        self._wT = {}
+
+    # ---------------------------------------------------------------- planning
+    def _plan(self, h_in, h_out):
+        """Partition of the merge block into ("exact" | "lowrank", t0, t1, u0, u1) sub-blocks."""
+        key = (h_in, h_out)
+        if key in self._plans:
+            return self._plans[key]
+        items = []
+        # interpolation pays when its check (~3/m of the products) is small: wide states only
+        lowrank_ok = self.merge == "blas" or (self.merge == "auto" and self.m >= _LOWRANK_MIN_COLUMNS)
+
+        def split(t0, t1, u0, u1):
+            gt, gs = t1 - t0, u1 - u0
+            min_lag = h_in + t0 - (u1 - 1)
+            if (lowrank_ok and min(gt, gs) >= _LOWRANK_MIN
+                    and min_lag - self.order_max - 1 >= _LOWRANK_ETA * max(gt, gs)):
+                items.append(("lowrank", t0, t1, u0, u1))
+                return
+            if lowrank_ok and max(gt, gs) >= 2 * _LOWRANK_MIN:
+                ts = [t0, t0 + gt // 2, t1] if gt >= 2 * _LOWRANK_MIN else [t0, t1]
+                us = [u0, u0 + gs // 2, u1] if gs >= 2 * _LOWRANK_MIN else [u0, u1]
+                for a, b in zip(ts[:-1], ts[1:]):
+                    for c, d in zip(us[:-1], us[1:]):
+                        split(a, b, c, d)
+                return
+            items.append(("exact", t0, t1, u0, u1))
+
+        split(0, h_out, 0, h_in)
+        self._plans[key] = items
+        return items
 
     def _use_fft(self, h_in, h_out, N):
         if self.merge != "auto":
             return self.merge == "fft"
         n, m, nch = self.n, self.m, len(self.chans)
-        e = n * h_in * h_out
-        gemm = nch * (e * max(_GEMV_PER_ENTRY, _GEMM_PER_FMA * m)
-                      + (0.0 if n * h_in * h_in <= _TOEPLITZ_CACHE else _BUILD_PER_ENTRY * e))
+        gemm = 0.0
+        for kind, t0, t1, u0, u1 in self._plan(h_in, h_out):
+            gt, gs = t1 - t0, u1 - u0
+            if kind == "lowrank":
+                r = _LOWRANK_NODES
+                gemm += (r * gs + nch * r * gt) * n * m * _GEMM_PER_FMA_BIG + nch * n * r * r * m * _GEMM_PER_FMA
+            else:
+                e = n * gt * gs
+                gemm += nch * (e * max(_GEMV_PER_ENTRY, _GEMM_PER_FMA * m)
+                               + (0.0 if e <= _TOEPLITZ_CACHE else _BUILD_PER_ENTRY * e))
         per = _FFT_PER_POINT_WIDE if n * m > 4096 else _FFT_PER_POINT
         fft = N * n * m * per * (1 + nch)
         return fft + _CALL_OVERHEAD < gemm
 
+    # ---------------------------------------------------------------- products
     def add(self, X, acc, s0, mid, out_hi):
         h_in, h_out = mid - s0, out_hi - mid
-        lo_r, hi_r = self.T - out_hi, self.T - mid  # reversed-time slots of the outputs
         N = sp_fft.next_fast_len(h_in + h_out, real=True)
         if self._use_fft(h_in, h_out, N):
             Xh = sp_fft.rfft(X[s0:mid], n=N, axis=0)
-            for c, ((_, w), C) in enumerate(zip(self.chans, acc)):
+            for c, ((_, w, _), C) in enumerate(zip(self.chans, acc)):
                 key = (c, h_in, h_out)
                 Kh = self._spectra.get(key)
                 if Kh is None:
                     Kh = self._spectra[key] = sp_fft.rfft(w[: h_in + h_out], n=N, axis=0)[:, :, None]
                 y = sp_fft.irfft(Xh * Kh, n=N, axis=0, overwrite_x=True)[h_in : h_in + h_out]
-                if C is None:
-                    X[mid + 1 : out_hi + 1] -= y
-                else:
-                    C[:, lo_r:hi_r] += y[::-1].transpose(1, 0, 2)
+                self._emit(X, C, mid, 0, y)
             return
-        Xt = X[s0:mid].transpose(1, 0, 2)  # (n, h_in, m), a BLAS-compatible view
-        cache = self.n * h_in * h_in <= _TOEPLITZ_CACHE
-        step = self.n if cache else max(1, _TOEPLITZ_CHUNK // (h_in * h_out))
-        for c, ((_, w), C) in enumerate(zip(self.chans, acc)):
-            for r0 in range(0, self.n, step):
-                r1 = min(self.n, r0 + step)
-                Tr = self._block(c, w, h_in, h_out, r0, r1, cache)
-                out = self._buffer("out", (r1 - r0, h_out, self.m))
-                np.matmul(Tr, Xt[r0:r1], out=out)  # rows in reverse time order
-                if C is None:
-                    X[mid + 1 : out_hi + 1, r0:r1] -= out[:, ::-1].transpose(1, 0, 2)
+        for kind, t0, t1, u0, u1 in self._plan(h_in, h_out):
+            todo = range(len(self.chans))
+            if kind == "lowrank":
+                todo = self._add_lowrank(X, acc, s0, mid, h_in, t0, t1, u0, u1)
+            for c in todo:
+                self._add_exact(X, acc[c], c, s0, mid, h_in, t0, t1, u0, u1)
+
+    def _emit(self, X, C, mid, t0, y):
+        # y (g, n, m) in time order for outputs k = mid+t0 … : subtract (diagonal) or collect (matrix)
+        g = y.shape[0]
+        if C is None:
+            X[mid + 1 + t0 : mid + 1 + t0 + g] -= y
+        else:
+            C[:, self.T - mid - t0 - g : self.T - mid - t0] += y[::-1].transpose(1, 0, 2)
+
+    def _add_exact(self, X, C, c, s0, mid, h_in, t0, t1, u0, u1):
+        w = self.chans[c][1]
+        gt, gs = t1 - t0, u1 - u0
+        off = h_in + t0 - u0  # lag of (t0, u0); T[t, s] = w[off + t − s]
+        Xt = X[s0 + u0 : s0 + u1].transpose(1, 0, 2)  # (n, gs, m), a BLAS-compatible view
+        cache = self.n * gt * gs <= _TOEPLITZ_CACHE
+        step = self.n if cache else max(1, _TOEPLITZ_CHUNK // (gt * gs))
+        for r0 in range(0, self.n, step):
+            r1 = min(self.n, r0 + step)
+            Tr = self._toeplitz_block(c, w, off, gt, gs, r0, r1, cache)
+            out = self._buffer("out", (r1 - r0, gt, self.m))
+            np.matmul(Tr, Xt[r0:r1], out=out)  # rows in reverse time order
+            if C is None:
+                X[mid + 1 + t0 : mid + 1 + t1, r0:r1] -= out[:, ::-1].transpose(1, 0, 2)
+            else:
+                C[r0:r1, self.T - mid - t1 : self.T - mid - t0] += out
+
+    def _add_lowrank(self, X, acc, s0, mid, h_in, t0, t1, u0, u1):
+        """Interpolated sub-block for the channels where it is accurate; returns the others."""
+        key = (h_in, t0, t1, u0, u1)
+        if key not in self._lowrank:
+            self._lowrank[key] = self._interpolant(h_in, t0, t1, u0, u1)
+        Ut, Us, F = self._lowrank[key]
+        good = [c for c in range(len(self.chans)) if F[c] is not None]
+        if good:
+            n, m, gs, gt = self.n, self.m, u1 - u0, t1 - t0
+            Y = self._buffer("lr_in", (Us.shape[1], n * m))
+            np.matmul(Us.T, X[s0 + u0 : s0 + u1].reshape(gs, n * m), out=Y)   # (q_s, n m)
+            Yr = Y.reshape(-1, n, m).transpose(1, 0, 2)                        # (n, q_s, m)
+            Z = self._buffer("lr_mid", (Ut.shape[1], n, m))
+            for c in good:
+                np.matmul(F[c], Yr, out=Z.transpose(1, 0, 2))                  # (q_t, n, m)
+                if acc[c] is None:
+                    # X[k+1] −= (U_t Z)[t], in place: (X rows)ᵀ ← −Zᵀ U_tᵀ + (X rows)ᵀ
+                    rows = X[mid + 1 + t0 : mid + 1 + t1].reshape(gt, n * m)
+                    blas.dgemm(-1.0, Z.reshape(-1, n * m).T, Ut.T, beta=1.0, c=rows.T, overwrite_c=1)
                 else:
-                    C[r0:r1, lo_r:hi_r] += out
+                    out = self._buffer("lr_out", (gt, n * m))
+                    np.matmul(Ut, Z.reshape(-1, n * m), out=out)               # (gt, n m)
+                    self._emit(X, acc[c], mid, t0, out.reshape(gt, n, m))
+        return [c for c in range(len(self.chans)) if F[c] is None]
+
+    def _interpolant(self, h_in, t0, t1, u0, u1):
+        gt, gs = t1 - t0, u1 - u0
+        Ut, nt = _interpolation_matrix(gt, _LOWRANK_NODES)
+        Us, ns = _interpolation_matrix(gs, _LOWRANK_NODES)
+        lo, hi = h_in + t0 - (u1 - 1), h_in + t1 - 1 - u0  # lags of the sub-block
+        check_t = np.unique([0, gt // 2, gt - 1])  # whole rows and columns through the
+        check_s = np.unique([0, gs // 2, gs - 1])  # edges and the middle of the sub-block
+        F = []
+        for c, (_, w, (smooth_lo, smooth_hi)) in enumerate(self.chans):
+            if lo < smooth_lo or hi >= smooth_hi:
+                F.append(None)
+                continue
+            if c not in self._wT:
+                self._wT[c] = np.ascontiguousarray(w.T)  # (n, T+1): row-major gathers
+            wT = self._wT[c]
+            Fc = wT[:, h_in + t0 + nt[:, None] - u0 - ns[None, :]]                 # (n, q_t, q_s)
+            scale = np.abs(wT[:, lo : hi + 1]).max(axis=1)                         # (n,)
+            err = 0.0
+            for tt, ss in ((check_t, np.arange(gs)), (np.arange(gt), check_s)):
+                if len(tt) < len(ss):
+                    approx = (Ut[tt] @ Fc) @ Us[ss].T                              # (n, |tt|, |ss|)
+                else:
+                    approx = Ut[tt] @ (Fc @ Us[ss].T)
+                exact = wT[:, h_in + t0 + tt[:, None] - u0 - ss[None, :]]
+                dev = np.abs(approx - exact).max(axis=(1, 2))
+                err = max(err, float(np.max(dev / np.where(scale > 0, scale, 1.0))))
+            F.append(np.ascontiguousarray(Fc) if err <= _LOWRANK_TOL else None)
+        return Ut, Us, F
 
     def _buffer(self, name, shape):
         # work arrays are reused: a fresh large allocation costs a page fault per 4 kB
@@ -414,17 +571,19 @@ class _BlockProducts:
             buf = self._buffers[name] = np.empty(size)
         return buf[:size].reshape(shape)
 
-    def _block(self, c, w, h_in, h_out, r0, r1, cache):
-        # Tr[i, t', s] = w_i[h_in + h_max − 1 − t' − s]: output t = h_max − 1 − t', so the
-        # outputs 0 … h_out−1 are the last h_out rows.  Cached blocks use h_max = h_in.
+    def _toeplitz_block(self, c, w, off, gt, gs, r0, r1, cache):
+        # Tr[i, t', s] = w_i[off + gt − 1 − t' − s]: output row t = gt − 1 − t'.  Each row is a
+        # contiguous window of the reversed kernel u[q] = w[off + gt − 1 − q], q = 0 … gt+gs−2.
+        key = (c, off, gt, gs)
+        if cache and key in self._toeplitz:
+            return self._toeplitz[key]
+        cache = cache and self._cached + (r1 - r0) * gt * gs <= _TOEPLITZ_CACHE_TOTAL
+        u = np.ascontiguousarray(w[off + gt - 1 : off - gs : -1, r0:r1].T)  # off − gs >= 0
+        windows = sliding_window_view(u, gs, axis=1)
         if cache:
-            Tr = self._toeplitz.get((c, h_in))
-            if Tr is None:
-                u = np.ascontiguousarray(w[2 * h_in - 1 : 0 : -1].T)
-                Tr = self._toeplitz[(c, h_in)] = np.ascontiguousarray(sliding_window_view(u, h_in, axis=1))
-            return Tr[:, h_in - h_out :]
-        u = np.ascontiguousarray(w[h_in + h_out - 1 : 0 : -1, r0:r1].T)
-        windows = sliding_window_view(u, h_in, axis=1)
+            Tr = self._toeplitz[key] = np.ascontiguousarray(windows)
+            self._cached += Tr.size
+            return Tr
         Tr = self._buffer("toeplitz", windows.shape)
         np.copyto(Tr, windows)
         return Tr
@@ -449,7 +608,7 @@ def _propagate_fast(loop, X, F, n_lags, leaf=None, merge="auto"):
     # sums in acc[r][:, T−1−k] and gets its L applied at step k.
     if F is not None:  # else X[1:] is zero already (see propagate)
         X[1:] = F
-    acc = [None if L is None else np.zeros((n, T, m)) for L, _ in chans]
+    acc = [None if L is None else np.zeros((n, T, m)) for L, _, _ in chans]
     products = _BlockProducts(chans, n, m, T, merge)
     if leaf is None:
         leaf = _LEAF_WIDE if n * m >= _WIDE else _LEAF
@@ -460,7 +619,7 @@ def _propagate_fast(loop, X, F, n_lags, leaf=None, merge="auto"):
             start = max(lo, k - n_lags + 1)
             x = X[k + 1]
             x += np.matmul(A0, X[k], out=tmp)
-            for (L, w), C in zip(chans, acc):
+            for (L, w, _), C in zip(chans, acc):
                 if start < k:  # lags inside the leaf: x[start … k−1] with w[k−start … 1]
                     c = np.einsum("jn,jnm->nm", w[k - start : 0 : -1], X[start:k])
                     if C is not None:
@@ -569,7 +728,10 @@ def stability_long_memory(alpha, A, n_points: int = 4096, margin: float = 1e-9) 
     -------
     StabilityReport
         ``measure`` is the number of unstable zeros; ``details`` carries the
-        minimum ``|g|`` on the circle (near 0 means a zero on the circle).
+        minimum ``|g|`` on the circle and ``min_rel_on_circle``, the smallest
+        ``σ_min/σ_max`` of ``diag((1 − z⁻¹)^α) − A/z`` where ``|g|`` is
+        smallest (below ``margin``: a zero on the circle, reported as not
+        stable).
     """
     a = as_orders(alpha)
     n = a.size
@@ -609,7 +771,14 @@ def stability_long_memory(alpha, A, n_points: int = 4096, margin: float = 1e-9) 
     winding = (phase[-1] - phase[0]) / (2 * np.pi)
     n_unstable = int(round(-winding))
     min_abs = float(np.exp(logabs.min()))
-    marginal = min_abs < margin or not resolved
+    # A zero on the circle: M(z) is singular there.  |det| alone is not scale-free (it goes like c^n),
+    # so the candidates with the smallest |det| are checked by σ_min/σ_max of M(z) itself.
+    cand = theta[np.argsort(logabs)[:8]]
+    zinv = np.exp(-1j * cand)
+    Mc = ((1.0 - zinv)[:, None] ** a[None, :])[:, :, None] * eye[None] - A[None] * zinv[:, None, None]
+    sv = np.linalg.svd(Mc, compute_uv=False)
+    min_rel = float(np.min(sv[:, -1] / sv[:, 0]))
+    marginal = min_rel < margin or not resolved
     stable = n_unstable == 0 and not marginal
     return StabilityReport(
         test="long_memory_argument_principle",
@@ -618,6 +787,6 @@ def stability_long_memory(alpha, A, n_points: int = 4096, margin: float = 1e-9) 
         description="Exact long-memory test: zeros of det(diag(z(1-z^-1)^alpha) - A) with |z| >= 1, "
                     "counted by the argument principle on the unit circle",
         details={"unstable_zeros": n_unstable, "winding_number": float(winding),
-                 "min_abs_on_circle": min_abs, "zero_on_circle": bool(min_abs < margin),
+                 "min_abs_on_circle": min_abs, "min_rel_on_circle": min_rel, "zero_on_circle": bool(min_rel < margin),
                  "phase_resolved": bool(resolved), "n_points": int(theta.size)},
     )

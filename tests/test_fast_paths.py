@@ -52,7 +52,7 @@ def relerr(a, b):
     return np.abs(a - b).max() / np.abs(b).max()
 
 
-@pytest.mark.parametrize("merge", ["fft", "gemm", "auto"])
+@pytest.mark.parametrize("merge", ["fft", "exact", "blas", "auto"])
 @pytest.mark.parametrize("leaf", [1, 5, 32])
 def test_engine_block_products_match_brute_force(merge, leaf):
     rng = np.random.default_rng(60)
@@ -93,6 +93,54 @@ def test_wide_states_cached_and_chunked_toeplitz_blocks(monkeypatch):
     # the brute force on a few columns
     assert relerr(propagate(loop, X0[:, :2], horizon=T, method="fft"),
                   brute_propagate(loop, X0[:, :2], np.zeros((T, n, 2)))) <= 1e-10
+
+
+def test_interpolation_matrix_is_exact_on_polynomials_and_at_the_nodes():
+    for g in (96, 250, 1001):
+        U, nodes = model._interpolation_matrix(g, 24)
+        t = np.arange(g) / (g - 1)
+        for deg in (1, 3, len(nodes) - 1):  # degree < number of nodes: reproduced
+            f = t ** deg
+            assert np.abs(U @ f[nodes] - f).max() <= 1e-9
+        assert np.array_equal(U[nodes], np.eye(len(nodes)))
+        assert np.allclose(U.sum(axis=1), 1.0)
+
+
+@pytest.mark.parametrize("orders", ["fractional", "large_and_integer"])
+def test_interpolated_block_products_match_direct_on_long_horizons(orders):
+    rng = np.random.default_rng(66)
+    n, T = 4, 900
+    if orders == "fractional":
+        loop = mixed_loop(rng, n)  # a matrix term whose memory (40 lags) ends inside some sub-blocks
+    else:  # orders above 1, an integer order (finite kernel) and order 0 (no memory)
+        loop = DTLFON([1.6, 2.0, 0.0, 0.45], -0.6 * np.eye(n) + rng.normal(0, 0.05, (n, n)),
+                      rng.normal(size=(n, 2))).loop()
+    F = rng.normal(size=(T, n, 3))
+    X0 = rng.normal(size=(n, 3))
+    d = propagate(loop, X0, F, method="direct")
+    X = np.empty((T + 1, n, 3))
+    X[0] = X0
+    model._propagate_fast(loop, X, F, T, leaf=8, merge="blas")
+    assert relerr(X, d) <= 1e-12
+    assert relerr(propagate(loop, X0, F, method="fft"), d) <= 1e-12
+
+
+def test_interpolated_sub_blocks_are_checked_and_rejected_across_a_memory_cutoff():
+    rng = np.random.default_rng(67)
+    n, T = 3, 800
+    loop = MemoryLoop(-0.4 * np.eye(n), np.eye(n), (MemoryTerm(None, rng.uniform(0.2, 0.8, n), memory=300),))
+    chans = model._lag_channels(loop, T, T)
+    bp = model._BlockProducts(chans, n, 2, T, merge="blas")
+    plan = bp._plan(400, 400)
+    lowrank = [it for it in plan if it[0] == "lowrank"]
+    assert lowrank and any(it[0] == "exact" for it in plan)
+    flags = {}
+    for _, t0, t1, u0, u1 in lowrank:
+        lo, hi = 400 + t0 - (u1 - 1), 400 + t1 - 1 - u0
+        flags[(lo, hi)] = bp._interpolant(400, t0, t1, u0, u1)[2][0] is not None
+    # accepted exactly when the lags of the sub-block stay below the memory cutoff (lag 301)
+    assert all(ok == (hi <= 300) for (lo, hi), ok in flags.items())
+    assert any(flags.values()) and not all(flags.values())
 
 
 def test_fast_path_reports_divergence():

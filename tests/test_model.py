@@ -109,3 +109,14 @@ def test_hup64_ictal_model_reed_stable_but_long_memory_unstable():
     x = simulate(DTLFON(HUP64["alpha_d"], HUP64["A_d"]), np.zeros(6), np.ones((300, 6)))
     peaks = [np.abs(x[k]).max() for k in (10, 50, 100, 200, 300)]
     assert np.allclose(peaks, [4.4, 63, 1.3e3, 5.9e5, 2.6e8], rtol=0.05)
+
+
+def test_long_memory_test_is_scale_free_for_large_networks():
+    # |det| on the circle is ~0.3^128 here: a zero on the circle must be judged relative to its size
+    n = 128
+    rep = stability_long_memory(np.full(n, 0.5), -0.3 * np.eye(n), n_points=512)
+    assert rep.stable and rep.measure == 0
+    # and an unstable diagonal entry is still found
+    A = -0.3 * np.eye(n)
+    A[5, 5] = 0.2
+    assert stability_long_memory(np.full(n, 0.5), A, n_points=512).measure == 1

@@ -1,0 +1,159 @@
+"""Benchmark: minimum-energy steering design (issue 5, target 4).
+
+Baseline: the straightforward recursion of Theorem 4,
+``H_k = A H_{k−1} − Σ_{j=0}^{k−1} D_{j+1} H_{k−1−j}`` (``O(T² n p)``),
+vectorised in NumPy (one batched BLAS product over the whole past per step), followed
+by the same minimum-energy solve as ecogsteer (:func:`min_energy_input` with
+the blocks given).  ecogsteer: :func:`min_energy_input` from scratch (fast
+blocks by the online divide-and-conquer convolution, then the solve).
+
+Run ``python benchmarks/bench_steering.py``; ``--large-child`` runs the
+``n = 32, T = 10,000`` case alone and prints JSON (used in a subprocess to
+measure its peak memory, ``VmHWM``).
+"""
+
+from __future__ import annotations
+
+import common  # noqa: F401  (before NumPy)
+
+import json
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from common import Row, best_of, rel_diff
+from ecogsteer.fractional import gl_weights
+from ecogsteer.model import DTLFON, propagate, stability_long_memory
+from ecogsteer.reachability import _CHOL_MAX_COND, impulse_blocks, min_energy_input
+
+
+def stable_network(n, p, seed=0):
+    """A random DTLFON whose long-memory stability test passes (eigenvalues of A near −0.5)."""
+    rng = np.random.default_rng(seed)
+    alpha = rng.uniform(0.2, 0.8, n)
+    A = -0.5 * np.eye(n) + 0.2 * rng.normal(size=(n, n)) / np.sqrt(n)
+    B = rng.normal(size=(n, p))
+    rep = stability_long_memory(alpha, A, n_points=1024)
+    if not rep.stable:
+        raise RuntimeError("the benchmark network is not stable")
+    return DTLFON(alpha, A, B), rng.normal(size=n), rng.normal(size=n), rep
+
+
+def baseline_blocks(net, T):
+    """``H_k = G_k B``, k = 0 … T−1, by the plain recursion (vectorised per step).
+
+    The blocks are kept row-major and newest last in reversed time,
+    ``Hr[:, T−1−k] = H_k``, so that the whole memory sum of a step is one
+    batched BLAS product ``diag-weights (n, 1, k) @ past (n, k, p)`` over
+    contiguous memory (about twice as fast as the equivalent ``einsum``).
+    """
+    n, p = net.B.shape
+    wT = np.ascontiguousarray(gl_weights(net.alpha, T + 1)[1:].T)  # wT[i, j] = ψ(α_i, j+1)
+    Hr = np.empty((n, T, p))
+    Hr[:, T - 1] = net.B
+    for k in range(1, T):
+        past = Hr[:, T - k :]  # H_{k−1}, H_{k−2}, … H_0  ↔  D_1, D_2, … D_k
+        Hr[:, T - 1 - k] = net.A @ Hr[:, T - k] - np.matmul(wT[:, None, :k], past)[:, 0]
+    return np.ascontiguousarray(Hr[:, ::-1].transpose(1, 0, 2))
+
+
+def _terminal_error(net, x0, xd, u_tilde):
+    x = propagate(net.loop(), x0, u_tilde @ net.B.T)
+    return float(np.linalg.norm(x[-1] - xd) / np.linalg.norm(xd))
+
+
+def _peak_rss_mb():
+    # VmHWM of this process image (ru_maxrss would include the parent's peak at fork time)
+    try:
+        for line in open("/proc/self/status"):
+            if line.startswith("VmHWM:"):
+                return float(line.split()[1]) / 1024
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+def _route(me):
+    # min_energy_input factors W_T by Cholesky exactly when κ(W_T) <= _CHOL_MAX_COND
+    return "Cholesky of W_T" if me.condition <= _CHOL_MAX_COND else "thin QR of C_T^T"
+
+
+def large_child(n=32, T=10_000):
+    """The n = 32, T = 10,000 design, timed once after a short warm-up; JSON on stdout."""
+    net, x0, xd, _ = stable_network(n, n, seed=1)
+    loop = net.loop()
+    with threadpool_limits(1):
+        min_energy_input(loop, x0, xd, 2000)  # warm-up (imports, allocator)
+        t = time.perf_counter()
+        me = min_energy_input(loop, x0, xd, T)
+        dt = time.perf_counter() - t
+    peak = _peak_rss_mb()
+    print(json.dumps({"seconds": dt, "peak_mb": peak, "terminal_rel_error": _terminal_error(net, x0, xd, me.u_tilde),
+                      "rank": me.rank, "condition": me.condition, "Tp_x_n": [T * n, n], "route": _route(me)}))
+
+
+def run(verbose=True):
+    say = print if verbose else (lambda *a, **k: None)
+    rows = []
+    n = p = 128
+    T = 1000
+    t = time.perf_counter()
+    net, x0, xd, rep = stable_network(n, p)
+    say(f"[steering] n = p = {n}, T = {T}, full memory; long-memory stability test: stable = {rep.stable} "
+        f"({time.perf_counter() - t:.1f} s)")
+    loop = net.loop()
+
+    def fast():
+        return min_energy_input(loop, x0, xd, T)
+
+    timings = {}
+    for threads in (1, 2):
+        with threadpool_limits(threads):
+            timings[threads] = best_of(fast, repeat=2, warmup=1)[0]
+    threads = min(timings, key=timings.get)
+    say(f"[steering] BLAS threads: 1 → {timings[1]:.3f} s, 2 → {timings[2]:.3f} s; using {threads}")
+    with threadpool_limits(threads):
+        t_fast, me = best_of(fast, repeat=3, warmup=0)
+        t_base, (H_base, me_base) = best_of(
+            lambda: (lambda H: (H, min_energy_input(loop, x0, xd, T, H=H)))(baseline_blocks(net, T)),
+            repeat=1, warmup=0)
+        H_fast = impulse_blocks(loop, T)
+    dH = rel_diff(H_fast, H_base)
+    du = rel_diff(me.u_tilde, me_base.u_tilde)
+    err = _terminal_error(net, x0, xd, me.u_tilde)
+    say(f"[steering] agreement with the baseline: max|ΔH|/max|H| = {dH:.1e}, "
+        f"max|Δũ|/max|ũ| = {du:.1e}; terminal error ‖x[T]−x_d‖/‖x_d‖ = {err:.1e}; "
+        f"Gramian condition {me.condition:.2e} (factor: {_route(me)})")
+    ok = t_fast <= 1.0 and t_base / t_fast >= 6 and dH <= 1e-9 and du <= 1e-9
+    rows.append(Row(f"min-energy design n=p={n}, T={T}", t_base, t_fast, "≤ 1 s and ≥ 6×, agree 1e-9", ok,
+                    f"ΔH {dH:.1e}, Δũ {du:.1e}, BLAS threads {threads}"))
+
+    # n = 32, T = 10,000 in a subprocess (peak memory); baseline extrapolated from a prefix
+    out = subprocess.run([sys.executable, __file__, "--large-child"], capture_output=True, text=True, check=True)
+    big = json.loads(out.stdout.strip().splitlines()[-1])
+    net32, *_ = stable_network(32, 32, seed=1)
+    T0 = 2000
+    with threadpool_limits(1):
+        t0, _ = best_of(lambda: baseline_blocks(net32, T0), repeat=1, warmup=0)
+    t_base_big = t0 * (10_000 / T0) ** 2
+    say(f"[steering] n = p = 32, T = 10,000: {big['seconds']:.2f} s, peak RSS {big['peak_mb']:.0f} MB, "
+        f"terminal error {big['terminal_rel_error']:.1e}, κ(W_T) {big['condition']:.2e} "
+        f"({big['route']}), C_Tᵀ is {big['Tp_x_n'][0]} × {big['Tp_x_n'][1]} "
+        f"(no Tp × Tp matrix); baseline recursion EXTRAPOLATED quadratically from T = {T0} "
+        f"({t0:.2f} s): {t_base_big:.0f} s")
+    ok = big["seconds"] <= 30 and big["peak_mb"] < 2048
+    rows.append(Row("min-energy design n=p=32, T=10,000", t_base_big, big["seconds"], "≤ 30 s, peak < 2 GB", ok,
+                    f"peak RSS {big['peak_mb']:.0f} MB; baseline extrapolated (T²) from T={T0}"))
+    return rows
+
+
+if __name__ == "__main__":
+    if "--large-child" in sys.argv:
+        large_child()
+    else:
+        from common import table
+        print(table(run()))

@@ -1,0 +1,62 @@
+"""Run every benchmark, print the table and write ``benchmarks/results.md``.
+
+Each benchmark times its baseline and ecogsteer in this process on the same
+data (see the module docstrings of ``bench_*.py``).  If
+``benchmarks/bench_estimation.py`` exists, its ``run()`` is called too; it
+returns a list of :class:`common.Row` (or of dicts with the same fields).
+"""
+
+from __future__ import annotations
+
+import common  # noqa: F401  (before NumPy)
+
+import importlib.util
+import sys
+import time
+from pathlib import Path
+
+from common import ROOT, Row, machine, table
+
+HERE = Path(__file__).resolve().parent
+if str(HERE) not in sys.path:
+    sys.path.insert(0, str(HERE))
+
+MODULES = ["bench_steering", "bench_simulation", "bench_qp"]
+
+
+def _rows(module_name):
+    module = importlib.import_module(module_name)
+    return [r if isinstance(r, Row) else Row(**r) for r in module.run()]
+
+
+def main():
+    from ecogsteer.atomic import atomic_write_text
+
+    t0 = time.perf_counter()
+    info = machine()
+    print("machine: " + ", ".join(f"{k} = {v}" for k, v in info.items()), flush=True)
+    names = list(MODULES)
+    if (HERE / "bench_estimation.py").exists() and importlib.util.find_spec("bench_estimation"):
+        names.append("bench_estimation")
+    rows = []
+    for name in names:
+        print(f"--- {name}", flush=True)
+        rows += _rows(name)
+    elapsed = time.perf_counter() - t0
+    print()
+    print(table(rows))
+    notes = "\n".join(f"- **{r.name}**: {r.note}" for r in rows if r.note)
+    md = ("# ecogsteer benchmarks\n\n"
+          "Baseline and ecogsteer timed in the same process on the same data "
+          "(best of several runs after a warm-up; `make bench`).\n\n"
+          + table(rows, markdown=True) + "\n\n" + notes + "\n\n"
+          "Machine: " + "; ".join(f"{k}: {v}" for k, v in info.items())
+          + f".\n\nTotal run time {elapsed:.0f} s.\n")
+    path = atomic_write_text(ROOT / "benchmarks" / "results.md", md)
+    print(f"\nwrote {path.relative_to(ROOT)} ({elapsed:.0f} s)")
+    return 0 if all(r.met for r in rows) else 1
+
+
+if __name__ == "__main__":
+    main()
+    sys.exit(0)

@@ -30,7 +30,7 @@ log = logging.getLogger("ecogsteer.batch")
 
 __all__ = ["WindowJob", "fit_chunk", "estimate_windows", "stack_chunks", "prepare_job"]
 
-#: Channels up to which the exact long-memory stability test is run on every window.
+#: Channels up to which the exact long-memory stability test is run on every window (when all α >= 0).
 MAX_CHANNELS_PER_WINDOW_STABILITY = 16
 
 _FIELDS = ("t_start", "t_stop", "alpha", "A", "A_plus_diag_alpha", "alpha_ci", "alpha_at_bound", "r2",
@@ -81,8 +81,10 @@ def fit_chunk(recording, job: WindowJob, i0: int, i1: int) -> dict:
                 raise RecordingError(f"{recording.name}: window {i0 + w.index} ({w.t_start:g} – {w.t_stop:g} s): "
                                      f"{msg}") from None
             n = fit.n
-            lm = (stability_long_memory(fit.alpha, fit.A).measure if n <= MAX_CHANNELS_PER_WINDOW_STABILITY
-                  else np.nan)
+            # the exact test needs α >= 0 ((1 − z⁻¹)^α has a pole at z = 1 otherwise); the published
+            # wavelet estimate is occasionally negative
+            lm = (stability_long_memory(fit.alpha, fit.A).measure
+                  if n <= MAX_CHANNELS_PER_WINDOW_STABILITY and np.all(fit.alpha >= 0) else np.nan)
             rows.append({
                 "t_start": w.t_start, "t_stop": w.t_stop, "alpha": fit.alpha, "A": fit.A,
                 "A_plus_diag_alpha": fit.A_plus_diag_alpha,

@@ -41,8 +41,9 @@ Unknown inputs (Gupta et al.): after ``α`` and ``A``, the sparse inputs ``u[k]`
 solve, for every time step, ``min ½‖y_k − B u_k‖² + λ‖u_k‖₁`` with
 ``y_k = Δ^α x[k+1] − A x[k]``, by Boyd's lasso ADMM with the published settings
 (``λ = 0.5``, ``ρ = 1/λ``, at most 100 iterations, ``ABSTOL = 1e-4``,
-``RELTOL = 1e-2``); :func:`lasso_admm` runs all time steps at once and keeps
-each step's own stopping rule.  As in the published one-pass code, ``A`` is then
+``RELTOL = 1e-2``); :func:`lasso_admm` keeps each step's own stopping rule and
+runs the per-step loop compiled by Numba (or, without Numba, all time steps at
+once in NumPy).  As in the published one-pass code, ``A`` is then
 refitted on ``Δ^α x − B u``.
 
 Arrays are time-first: ``x`` has shape ``(K, n)``.
@@ -51,6 +52,7 @@ Arrays are time-first: ``x`` has shape ``(K, n)``.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 from scipy import fft as sp_fft
@@ -77,8 +79,8 @@ WAVELET_MEMORY = 20
 DEFAULT_ALPHA_MAX = 2.5
 _GOLDEN = 0.5 * (3.0 - np.sqrt(5.0))
 _SQRT_EPS = np.sqrt(np.finfo(float).eps)
-#: Largest batch (channels × orders × FFT length) convolved at once.
-_CHUNK = 1 << 19
+#: Largest batch (channels × basis kernels × FFT length) convolved at once (1 MB of output, in cache).
+_CHUNK = 1 << 17
 #: Relative singular value below which a GL kernel direction is dropped (rounding level).
 _BASIS_TOL = 1e-15
 #: Profile search defaults: grid step, tolerance on α̂ and on the interval ends.
@@ -180,33 +182,92 @@ def haar_alpha(x) -> np.ndarray:
     Returns
     -------
     ndarray, shape (n,)
+
+    Raises
+    ------
+    EstimationError
+        A level whose details have zero variance (the published code then
+        returns ``−inf``/NaN): quantised or piecewise-constant data.
     """
     x = _check_data(x, min_samples=8)
     K = x.shape[0]
     n_scales = int(np.floor(np.log2(K)))
+    # Unnormalised sums a + b and differences b − a: at level j they are 2^{j/2} times the
+    # orthonormal coefficients, so log2 var(b − a) = log2 var(d_j) + j and the slope is one more.
     s = x - x.mean(axis=0)
     logvar = np.empty((n_scales - 1, x.shape[1]))
     for level in range(n_scales - 1):
         m = s.shape[0] // 2
         a, b = s[: 2 * m : 2], s[1 : 2 * m : 2]
-        c = (a + b) / 2  # the published arithmetic, kept for bit-level agreement
-        d = -2 * (a - c) / np.sqrt(2)
-        s = 2 * c / np.sqrt(2)
-        logvar[level] = np.log2(np.var(d, axis=0, ddof=1))
+        d = b - a
+        s = a + b
+        d -= d.mean(axis=0)
+        var = np.einsum("kn,kn->n", d, d)
+        if not np.all(var > 0):  # the log-variance regression is undefined
+            bad = np.flatnonzero(~(var > 0))
+            raise EstimationError(
+                f"Haar slope: the detail coefficients of level {level + 1} (of {n_scales - 1}) have zero "
+                f"variance in channel(s) {bad.tolist()}: the wavelet order is undefined (quantised or "
+                "piecewise-constant data; use the profile estimator)", bad)
+        logvar[level] = np.log2(var / (m - 1))
     j = np.arange(1, n_scales, dtype=float)
     jc = j - j.mean()
-    slope = jc @ (logvar - logvar.mean(axis=0)) / (jc @ jc)
+    slope = jc @ (logvar - logvar.mean(axis=0)) / (jc @ jc) - 1.0
     return slope / 2
 
 
 # --------------------------------------------------------------------------- the regression
 
 
+def _gl_kernels(alpha, n_terms: int, jm1: np.ndarray, inv_j: np.ndarray) -> np.ndarray:
+    """``ψ(α_m, j)``, ``j < n_terms``, one row per order, by ``ψ(a, j) = ψ(a, j−1)(j−1−a)/j``.
+
+    ``jm1 = j − 1`` and ``inv_j = 1/j`` for ``j = 1 … n_terms − 1``.
+    """
+    a = np.asarray(alpha, float).ravel()
+    w = np.empty((a.size, n_terms))
+    w[:, 0] = 1.0
+    if n_terms > 1:
+        np.cumprod((jm1[None, :] - a[:, None]) * inv_j[None, :], axis=1, out=w[:, 1:])
+    return w
+
+
+def _cholesky_qr2(X: np.ndarray):
+    """``Qᵀ`` and ``R⁻ᵀ`` of ``X = QR`` by Cholesky QR twice, or None if ``X`` is not well conditioned.
+
+    CholeskyQR2 (Fukaya, Nakatsukasa, Yanagisawa & Yamamoto, 2014):
+    ``R₁ = chol(XᵀX)``, ``Q₁ = X R₁⁻¹``, ``R₂ = chol(Q₁ᵀQ₁)``, ``Q = Q₁ R₂⁻¹``,
+    ``R = R₂ R₁``; four products of the size of ``X`` instead of a
+    Householder SVD.  ``Q`` is orthonormal to rounding when the first pass is
+    (``‖Q₁ᵀQ₁ − I‖_F ≤ 0.1``, i.e. ``κ(X)² u ≲ 0.1``), which is checked; then
+    ``κ(X) ≲ 10⁷`` and ``X`` has full numerical rank in the sense of
+    ``numpy.linalg.matrix_rank``.  Otherwise None (the caller takes the SVD).
+    """
+    n = X.shape[1]
+    try:
+        R1 = sla.cholesky(X.T @ X, lower=False, check_finite=False)
+    except np.linalg.LinAlgError:
+        return None
+    R1i, info = sla.lapack.dtrtri(R1, lower=0)
+    if info != 0 or not np.all(np.isfinite(R1i)):
+        return None
+    Q1t = R1i.T @ X.T  # (X R₁⁻¹)ᵀ
+    G = Q1t @ Q1t.T
+    if not np.linalg.norm(G - np.eye(n)) <= 0.1:
+        return None
+    R2i = sla.lapack.dtrtri(sla.cholesky(G, lower=False, check_finite=False), lower=0)[0]
+    Rit = (R1i @ R2i).T  # R⁻ᵀ = (R₁⁻¹ R₂⁻¹)ᵀ
+    return np.ascontiguousarray(R2i.T @ Q1t), Rit
+
+
 class _Design:
     """The regression of one window: ``Δ^{α_i} x_i[k]`` on ``x[k−1]``, ``k = 1 … K−1``.
 
-    Holds the SVD of the regressor matrix (numerical rank as in
-    ``numpy.linalg.matrix_rank``) and the FFT of the data, so that the exact
+    Holds an orthonormal basis ``Ur`` of the regressors' column space and the
+    map from projections on it to the minimum-norm least-squares coefficients
+    (Cholesky QR when the regressors are well conditioned, see
+    :func:`_cholesky_qr2`; otherwise the SVD, with the numerical rank of
+    ``numpy.linalg.matrix_rank``), and the FFT of the data, so that the exact
     difference for any orders costs one product and one inverse FFT.
     """
 
@@ -222,22 +283,22 @@ class _Design:
         self.nfft = sp_fft.next_fast_len(L + self.n_terms - 1, real=True)
         self.Xf = sp_fft.rfft(full.T, n=self.nfft, axis=-1)  # (n, F), channel-major
         X = x[:-1]
-        U, s, Vt = np.linalg.svd(X, full_matrices=False)
-        tol = s[0] * max(X.shape) * np.finfo(float).eps if s.size else 0.0
-        r = int(np.sum(s > tol))
-        self.rank = r
-        self.Ur = np.ascontiguousarray(U[:, :r].T)  # (r, K-1)
-        self._s, self._Vt = s[:r], Vt[:r]
+        qr = _cholesky_qr2(X)
+        if qr is not None:
+            self.rank = n
+            self.Ur, self._C = qr  # (n, K-1), R⁻ᵀ
+        else:
+            U, s, Vt = np.linalg.svd(X, full_matrices=False)
+            tol = s[0] * max(X.shape) * np.finfo(float).eps if s.size else 0.0
+            r = int(np.sum(s > tol))
+            self.rank = r
+            self.Ur = np.ascontiguousarray(U[:, :r].T)  # (r, K-1)
+            self._C = Vt[:r] / s[:r, None]  # X⁺ = Vᵣ Sᵣ⁻¹ Uᵣᵀ
         self.X = X
 
     def kernel_rows(self, alpha) -> np.ndarray:
         """``ψ(α_m, j)`` for ``j < n_terms``, one row per order (any real order)."""
-        a = np.asarray(alpha, float).ravel()
-        w = np.empty((a.size, self.n_terms))
-        w[:, 0] = 1.0
-        if self.n_terms > 1:  # ψ(a, j) = ψ(a, j−1)(j−1−a)/j
-            np.cumprod((self._jm1[None, :] - a[:, None]) * self._inv_j[None, :], axis=1, out=w[:, 1:])
-        return w
+        return _gl_kernels(alpha, self.n_terms, self._jm1, self._inv_j)
 
     def convolve(self, kernels_f: np.ndarray, channels) -> np.ndarray:
         """Rows ``k = 1 … K−1`` of ``x_i ∗ kernel`` for the FFT'd kernels ``(…, F)`` and channels ``(m,)``."""
@@ -255,7 +316,7 @@ class _Design:
 
     def coupling(self, D: np.ndarray) -> np.ndarray:
         """Minimum-norm least-squares ``A`` with rows ``D[i] ≈ A[i] · x[k−1]``; D is (n, K−1)."""
-        return ((D @ self.Ur.T) / self._s) @ self._Vt
+        return (D @ self.Ur.T) @ self._C
 
 
 class _Reduced:
@@ -295,23 +356,28 @@ class _Reduced:
         return np.einsum("ma,ma->m", y, y)
 
     def rss_grid(self, grid) -> np.ndarray:
-        y = np.einsum("iab,gb->gia", self.S, self.coeffs(grid))
-        return np.einsum("gia,gia->gi", y, y)  # (G, n)
+        n, q = self.S.shape[:2]
+        y = (self.S.reshape(n * q, q) @ self.coeffs(grid).T).reshape(n, q, -1)  # one product
+        return np.einsum("iag,iag->gi", y, y)  # (G, n)
 
 
-def _reduced(design: _Design, alpha_max: float, train: _Design | None = None):
-    """:class:`_Reduced` models of a window and, optionally, of its training part ``train``.
+@lru_cache(maxsize=16)
+def _kernel_basis(n_terms: int, alpha_max: float):
+    """Orthonormal basis of the GL kernels ``ψ(α, ·)``, ``0 ≤ α ≤ α_max``, ``n_terms`` lags.
 
-    The training part (the first ``train.K`` samples, same history and memory)
-    reuses the convolutions of the window: they are causal, so its rows are
-    the first ``train.K − 1`` rows of the window's.
+    Returns ``(nodes, basis, coeffs)``: Chebyshev points on ``[0, α_max]``,
+    the ``(q, n_terms)`` basis from a rank-revealing (pivoted) QR of the kernels
+    at the points, and the kernels' coefficients ``(M, q)`` in it.  A pure
+    function of its arguments, cached (read-only arrays): every window of a
+    recording has the same ``n_terms``.
     """
-    # Chebyshev points on [0, α_max]; enough of them that ψ(α, j) (entire in α, varying like
-    # j^{-α}) is interpolated far below rounding, and that the rank q stays well below their number
-    M = max(48, int(alpha_max * np.log(design.n_terms + 1)) + 32)
+    # enough points that ψ(α, j) (entire in α, varying like j^{-α}) is interpolated far below
+    # rounding, and that the rank q stays well below their number
+    M = max(48, int(alpha_max * np.log(n_terms + 1)) + 32)
+    j = np.arange(1, n_terms, dtype=float)
     while True:
         nodes = 0.5 * (1.0 - np.cos(np.pi * np.arange(M) / (M - 1))) * alpha_max
-        W = design.kernel_rows(nodes)
+        W = _gl_kernels(nodes, n_terms, j - 1.0, 1.0 / j)
         Q, Rq, _ = sla.qr(W.T, mode="economic", pivoting=True, check_finite=False)  # rank-revealing
         d = np.abs(np.diag(Rq))
         q = int(np.sum(d > _BASIS_TOL * d[0]))
@@ -320,24 +386,84 @@ def _reduced(design: _Design, alpha_max: float, train: _Design | None = None):
         M *= 2
     basis = np.ascontiguousarray(Q[:, :q].T)
     coeffs = W @ basis.T
-    Bf = sp_fft.rfft(basis, n=design.nfft, axis=-1)
-    n = design.n
+    for a in (nodes, basis, coeffs):
+        a.setflags(write=False)
+    return nodes, basis, coeffs
+
+
+@lru_cache(maxsize=16)
+def _kernel_basis_fft(n_terms: int, alpha_max: float, nfft: int) -> np.ndarray:
+    """``rfft`` of :func:`_kernel_basis` on ``nfft`` points (cached, read-only)."""
+    Bf = sp_fft.rfft(_kernel_basis(n_terms, alpha_max)[1], n=nfft, axis=-1)
+    Bf.setflags(write=False)
+    return Bf
+
+
+def _residual_triangles(E: np.ndarray, design: _Design, R: np.ndarray, S: np.ndarray):
+    """``S[i]``: triangular factor of the residual of channel ``i``'s ``q`` rows of ``E`` on the regressors.
+
+    ``E`` is ``(m q, K−1)`` (channel-major blocks of ``q`` rows, any row
+    stride); the residual ``P⊥E = E − (E Urᵀ) Ur`` is formed in ``R`` by two
+    products, and each block is factored by Householder QR (LAPACK
+    ``dgeqrt`` on the transposed block, no copy), so that
+    ``‖S[i] c‖ = ‖P⊥ Eᵢᵀ c‖`` to rounding.  Rows of ``S[i]`` beyond ``K − 1`` are zero.
+    """
+    m, q = S.shape[:2]
+    k = E.shape[1]
+    np.matmul(E @ design.Ur.T, design.Ur, out=R)
+    np.subtract(E, R, out=R)
+    r = min(q, k)
+    nb = max(1, min(8, r))
+    S[:, r:] = 0.0
+    for i in range(m):
+        v, _, info = sla.lapack.dgeqrt(nb, R[i * q : (i + 1) * q].T, overwrite_a=1)
+        if info != 0:  # pragma: no cover (LAPACK argument error)
+            raise EstimationError(f"dgeqrt failed (info = {info})")
+        S[i, :r] = v[:r]
+    S *= np.tri(q, dtype=bool).T  # the triangle; below it dgeqrt keeps its reflectors
+
+
+def _reduced(design: _Design, alpha_max: float, train: _Design | None = None):
+    """:class:`_Reduced` models of a window and, optionally, of its training part ``train``.
+
+    The training part (the first ``train.K`` samples, same history and memory)
+    reuses the convolutions of the window: they are causal, so its rows are
+    the first ``train.K − 1`` rows of the window's.  The channels are taken a
+    few at a time, so that the convolutions (one batched inverse FFT of the
+    signal's spectrum times the basis spectra) and the projections stay in cache.
+    """
+    nodes, _, coeffs = _kernel_basis(design.n_terms, float(alpha_max))
+    Bf = _kernel_basis_fft(design.n_terms, float(alpha_max), design.nfft)
+    n, q, N = design.n, coeffs.shape[1], design.nfft
+    lo, K1 = design.H + 1, design.K - 1
+    step = max(1, min(n, _CHUNK // (q * N)))
     S = np.empty((n, q, q))
-    S_tr = np.empty((n, q, q)) if train is not None else None
-    step = max(1, _CHUNK // (q * design.nfft))
+    S_tr = None if train is None else np.empty((n, q, q))
 
-    def tri(E, d):
-        m, qq, k = E.shape
-        E2 = E.reshape(m * qq, k)  # a view: one large product instead of m small ones
-        R = (E2 - (E2 @ d.Ur.T) @ d.Ur).reshape(m, qq, k)
-        return np.linalg.qr(np.swapaxes(R, 1, 2), mode="r")
+    def channels(g0, g1):  # channels g0 … g1−1, `step` at a time, with their own work arrays
+        R = np.empty((step * q, K1))
+        R_tr = None if train is None else np.empty((step * q, train.K - 1))
+        for c0 in range(g0, g1, step):
+            c1 = min(g1, c0 + step)
+            mq = (c1 - c0) * q
+            y = sp_fft.irfft(design.Xf[c0:c1, None, :] * Bf, n=N, axis=-1, workers=1).reshape(mq, N)
+            _residual_triangles(y[:, lo : lo + K1], design, R[:mq], S[c0:c1])
+            if train is not None:
+                _residual_triangles(y[:, lo : lo + train.K - 1], train, R_tr[:mq], S_tr[c0:c1])
 
-    for c0 in range(0, n, step):
-        c1 = min(n, c0 + step)
-        E = design.convolve(Bf[None], np.arange(c0, c1)[:, None])  # (m, q, K−1)
-        S[c0:c1] = tri(E, design)
-        if train is not None:
-            S_tr[c0:c1] = tri(E[:, :, : train.K - 1], train)
+    # the chunks are independent and their FFTs, products and QRs release the GIL: with
+    # scipy.fft.set_workers(w), w threads take a share of the channels each
+    workers = min(sp_fft.get_workers(), -(-n // step))
+    if workers > 1:
+        from concurrent.futures import ThreadPoolExecutor
+
+        bounds = np.linspace(0, n // step, workers + 1).round().astype(int) * step
+        bounds[-1] = n
+        with ThreadPoolExecutor(workers) as pool:
+            for f in [pool.submit(channels, g0, g1) for g0, g1 in zip(bounds[:-1], bounds[1:])]:
+                f.result()
+    else:
+        channels(0, n)
     if not np.all(np.isfinite(S)):
         raise EstimationError("the residual sum of squares is not finite; the data overflow")
     return (_Reduced(design, S, nodes, coeffs),
@@ -652,68 +778,127 @@ def heuristic_B(A, n_inputs: int | None = None, threshold: float = 0.01, tol: fl
 
 
 def _admm_rows(AtbM, rhoM, rho, kappa, c0, reltol, max_iter):
-    """Lasso ADMM for the rows of ``AtbM = (M Bᵀ y_t)_t``; returns each row's z and iteration count.
-
-    The rows iterate in blocks of ``_ADMM_BLOCK`` iterations without tests: the
-    iterates ``x, z, w`` of the block are kept in one buffer, so that after the
-    block the residuals ``r = x − z``, ``s = z − z_old`` and the five norms of the
-    stopping rule are computed for every iteration and row at once (one
-    ``einsum``), each row's first iteration that meets its rule is found and its
-    ``z`` taken from the buffer.  Rows are independent, so iterating a finished
-    row further changes nothing else; finished rows are dropped between blocks.
-    Since ``v = x + w`` gives ``z = v − clip(v, −κ, κ)`` and ``w_new = v − z =
-    clip(v, −κ, κ)``, one iteration is a product, an addition and a clip.
-    """
+    """Lasso ADMM for the rows of ``AtbM = (M Bᵀ y_t)_t``; returns each row's z and iteration count."""
     T, p = AtbM.shape
-    out = np.empty((T, p))
+    out = np.zeros((T, p))
     iters = np.full(T, max_iter)
+    # The rows iterate in blocks of `block` iterations without tests; the norms
+    # of every iteration are kept, and after the block each row's first
+    # iteration that meets its stopping rule is found and its z taken from the
+    # block.  Rows are independent, so iterating a finished row further changes
+    # nothing else; finished rows are dropped from the work arrays between blocks.
+    block = _ADMM_BLOCK
     idx = np.arange(T)
+    buf = np.zeros((4, T, p))  # x − z, z − z_old, x, w
+    zb = np.zeros((block + 1, T, p))  # z of the block's iterations; zb[0]: before the block
+    nrm = np.empty((block, 4, T))
+    nz = np.empty((block, T))
+    t = np.empty((T, p))
     k0 = 0
-    buf = nrm = None
-    z = w = None  # the state (z, w) between blocks; zero at the start
-    while idx.size:
-        nb = min(_ADMM_BLOCK, max_iter - k0)
-        m = idx.size
-        if buf is None or buf.shape[1:3] != (nb + 1, m):
-            buf = np.empty((5, nb + 1, m, p))  # x, z, w, r, s; slot 0: before the block
-            nrm = np.empty((5, nb, m))
-            v = np.empty((m, p))
-        X, Z, W, R, S = buf
-        if z is None:
-            Z[0] = 0.0
-            W[0] = 0.0
-        else:
-            Z[0], W[0] = z, w
+    while k0 < max_iter and idx.size:
+        nb = min(block, max_iter - k0)
+        xz, dz, x, w = buf
         for b in range(nb):
-            np.subtract(Z[b], W[b], out=v)
-            np.matmul(v, rhoM, out=X[b + 1])  # x = M Bᵀy + ρ M (z − w)
-            X[b + 1] += AtbM
-            np.add(X[b + 1], W[b], out=v)  # v = x + w
-            np.clip(v, -kappa, kappa, out=W[b + 1])  # w_new
-            np.subtract(v, W[b + 1], out=Z[b + 1])  # z = S_κ(v)
-        np.subtract(X[1:], Z[1:], out=R[1:])
-        np.subtract(Z[1:], Z[:-1], out=S[1:])
-        np.einsum("kbtp,kbtp->kbt", buf[:, 1:], buf[:, 1:], out=nrm)
-        nr = np.sqrt(nrm, out=nrm)  # ‖x‖, ‖z‖, ‖w‖, ‖r‖, ‖s‖ per iteration and row
-        ok = ((nr[3] < c0 + reltol * np.maximum(nr[0], nr[1]))
-              & (rho * nr[4] < c0 + reltol * (rho * nr[2])))  # (nb, m)
+            zold, z = zb[b], zb[b + 1]
+            np.subtract(zold, w, out=t)
+            np.matmul(t, rhoM, out=x)
+            x += AtbM
+            np.add(x, w, out=t)  # v = x + w
+            np.maximum(t, -kappa, out=w)  # w + x − z = clip(v, −κ, κ)
+            np.minimum(w, kappa, out=w)
+            np.subtract(t, w, out=z)  # S_κ(v) = v − clip(v, −κ, κ)
+            np.subtract(z, zold, out=dz)
+            np.subtract(x, z, out=xz)
+            np.einsum("ktp,ktp->kt", buf, buf, out=nrm[b])
+            np.einsum("tp,tp->t", z, z, out=nz[b])
+        nr = np.sqrt(nrm[:nb])
+        ok = ((nr[:, 0] < c0 + reltol * np.maximum(nr[:, 2], np.sqrt(nz[:nb])))
+              & (rho * nr[:, 1] < c0 + reltol * (rho * nr[:, 3])))  # (nb, T)
         fin = ok.any(axis=0)
         first = np.argmax(ok, axis=0)
         rows = np.flatnonzero(fin)
-        out[idx[rows]] = Z[first[rows] + 1, rows]
+        out[idx[rows]] = zb[first[rows] + 1, rows]
         iters[idx[rows]] = k0 + first[rows] + 1
         k0 += nb
+        keep = ~fin
         if k0 >= max_iter:
-            keep = np.flatnonzero(~fin)
-            out[idx[keep]] = Z[nb, keep]
+            out[idx[keep]] = zb[nb, keep]
             break
-        if rows.size:
-            keep = np.flatnonzero(~fin)
+        if rows.size:  # drop the finished rows; the state is (w, z)
             idx, AtbM = idx[keep], AtbM[keep]
-            z, w = Z[nb, keep], W[nb, keep]
+            buf = np.ascontiguousarray(buf[:, keep])
+            z_last = zb[nb, keep]
+            zb = np.empty((block + 1, idx.size, p))
+            zb[0] = z_last
+            nrm = np.empty((block, 4, idx.size))
+            nz = np.empty((block, idx.size))
+            t = np.empty((idx.size, p))
         else:
-            z, w = Z[nb].copy(), W[nb].copy()
+            zb[0] = zb[nb]
     return out, iters
+
+
+def _admm_loop(AtbM, rhoM, rho, kappa, c0, reltol, max_iter, out, iters):  # pragma: no cover (compiled)
+    """The published per-time-step lasso ADMM, one row at a time (compiled by :func:`_compiled_admm`).
+
+    Row ``t`` starts from ``z = w = 0`` and iterates ``x = M Bᵀy_t + ρM (z − w)``,
+    ``v = x + w``, ``w ← clip(v, −κ, κ)`` (``= w + x − z``), ``z ← v − w``
+    (``= S_κ(v)``) until its stopping rule holds; its ``z`` and iteration count
+    are written to ``out[t]`` and ``iters[t]``.  ``ρM`` is symmetric, so
+    ``x += t_j · (ρM)[j, :]`` walks rows of it.  Run interpreted this is the
+    plain loop (slow); compiled it is the fast path of :func:`lasso_admm`.
+    """
+    T, p = AtbM.shape
+    z = np.empty(p)
+    w = np.empty(p)
+    t = np.empty(p)
+    x = np.empty(p)
+    for r in range(T):
+        for i in range(p):
+            z[i] = 0.0
+            w[i] = 0.0
+        it = max_iter
+        for k in range(max_iter):
+            for i in range(p):
+                t[i] = z[i] - w[i]
+                x[i] = AtbM[r, i]
+            for j in range(p):
+                tj = t[j]
+                for i in range(p):
+                    x[i] += tj * rhoM[j, i]
+            nx = nz = nw = nr = ns = 0.0
+            for i in range(p):
+                v = x[i] + w[i]
+                c = min(max(v, -kappa), kappa)
+                zi = v - c
+                nx += x[i] * x[i]
+                nz += zi * zi
+                nw += c * c
+                nr += (x[i] - zi) * (x[i] - zi)
+                ns += (zi - z[i]) * (zi - z[i])
+                z[i] = zi
+                w[i] = c
+            if (np.sqrt(nr) < c0 + reltol * max(np.sqrt(nx), np.sqrt(nz))
+                    and rho * np.sqrt(ns) < c0 + reltol * (rho * np.sqrt(nw))):
+                it = k + 1
+                break
+        for i in range(p):
+            out[r, i] = z[i]
+        iters[r] = it
+
+
+@lru_cache(maxsize=None)
+def _compiled_admm():
+    """:func:`_admm_loop` compiled by Numba (cached on disk), or None if Numba is not installed.
+
+    Reassociation is allowed so that the row sums vectorise; the results then
+    differ from the interpreted loop by rounding only.
+    """
+    try:
+        import numba
+    except ImportError:  # the batched NumPy path is used instead
+        return None
+    return numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})(_admm_loop)
 
 
 def lasso_admm(Y, B, lam: float = 0.5, *, rho: float | None = None, max_iter: int = 100,
@@ -725,8 +910,10 @@ def lasso_admm(Y, B, lam: float = 0.5, *, rho: float | None = None, max_iter: in
     ``z ← S_{λ/ρ}(x + w)``, ``w ← w + x − z``, stopped per row when
     ``‖x − z‖ < √p·abstol + reltol·max(‖x‖, ‖z‖)`` and
     ``‖ρ(z − z_old)‖ < √p·abstol + reltol·‖ρw‖``; the row's ``z`` is returned.
-    The rows iterate together (in batches of 512); a row leaves at its own stopping
-    iteration, so the result equals the one-row-at-a-time loop.
+    Every row stops at its own iteration, as in the one-row-at-a-time loop:
+    with Numba installed the rows run through that loop compiled
+    (:func:`_admm_loop`), otherwise they iterate together in NumPy (batches of
+    512 rows, :func:`_admm_rows`); both equal the published loop to rounding.
 
     Parameters
     ----------
@@ -754,6 +941,9 @@ def lasso_admm(Y, B, lam: float = 0.5, *, rho: float | None = None, max_iter: in
         raise EstimationError("lasso: Y and B must be finite")
     if not lam > 0:
         raise EstimationError(f"lam must be positive, got {lam!r}")
+    if isinstance(max_iter, bool) or not isinstance(max_iter, (int, np.integer)) or max_iter < 0:
+        raise EstimationError(f"max_iter must be a non-negative integer, got {max_iter!r}")
+    max_iter = int(max_iter)
     rho = 1.0 / lam if rho is None else float(rho)
     T, m = Y.shape
     p = B.shape[1]
@@ -766,12 +956,26 @@ def lasso_admm(Y, B, lam: float = 0.5, *, rho: float | None = None, max_iter: in
     kappa = lam / rho
     c0 = np.sqrt(p) * abstol
     AtbM = (Y @ B) @ Minv  # M Bᵀy, so that x = M Bᵀy + ρ M (z − w)
+    out, iters = _admm(AtbM, rho * Minv, rho, kappa, c0, float(reltol), max_iter)
+    return (out, iters) if return_iterations else out
+
+
+def _admm(AtbM, rhoM, rho, kappa, c0, reltol, max_iter, compiled: bool = True):
+    """Run the lasso ADMM of every row: compiled loop if available (and ``compiled``), else batched NumPy."""
+    T, p = AtbM.shape
+    kernel = _compiled_admm() if compiled else None
+    if kernel is not None:
+        out = np.empty((T, p))
+        iters = np.empty(T, np.int64)
+        kernel(np.ascontiguousarray(AtbM), np.ascontiguousarray(rhoM), rho, kappa, c0, reltol, max_iter,
+               out, iters)
+        return out, iters
     out = np.empty((T, p))
     iters = np.empty(T, int)
     for r0 in range(0, T, _ADMM_ROWS):  # rows are independent; small batches stay in cache
         r1 = min(T, r0 + _ADMM_ROWS)
-        out[r0:r1], iters[r0:r1] = _admm_rows(AtbM[r0:r1], rho * Minv, rho, kappa, c0, reltol, max_iter)
-    return (out, iters) if return_iterations else out
+        out[r0:r1], iters[r0:r1] = _admm_rows(AtbM[r0:r1], rhoM, rho, kappa, c0, reltol, max_iter)
+    return out, iters
 
 
 # --------------------------------------------------------------------------- window fit
@@ -1001,7 +1205,7 @@ def _holdout_errors(x, estimator, amax, level, design, train, red_tr):
     Xp = x[K_tr - 1 : -1]  # x[k−1]
     e_model = D - A @ Xp.T
     e_pers = (x[K_tr:] - Xp).T
-    A_var = np.linalg.lstsq(train.X, x[1:K_tr], rcond=None)[0].T
+    A_var = train.coupling(x[1:K_tr].T)  # minimum-norm least squares, as numpy.linalg.lstsq
     e_var = (x[K_tr:] - Xp @ A_var.T).T
     nm = np.linalg.norm(e_model)
     with np.errstate(divide="ignore"):

@@ -694,9 +694,12 @@ def stability_reed(alpha, A) -> StabilityReport:
 
     Reed et al. check ``A − D`` with ``D = diag(Γ(1−α)/Γ(−α)) = diag(−α)``.  This
     is the lag-1 approximation of the long-memory model, *not* its stability
-    test; see :func:`stability_long_memory`.
+    test; see :func:`stability_long_memory`.  Any finite ``α`` is accepted,
+    since Reed/Gupta's wavelet estimate is occasionally negative.
     """
-    a = as_orders(alpha)
+    a = np.atleast_1d(np.asarray(alpha, dtype=float))
+    if a.ndim != 1 or not np.all(np.isfinite(a)):
+        raise ValueError(f"alpha must be a finite vector, got shape {a.shape}")
     A = as_matrix(A, "A", (a.size, a.size))
     eig = np.linalg.eigvals(A + np.diag(a))
     rho = float(np.max(np.abs(eig))) if eig.size else 0.0

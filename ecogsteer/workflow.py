@@ -68,7 +68,7 @@ class EstimationResult:
         Spectral radius of ``A + diag(α)`` (Reed-style one-step test).
     long_memory_unstable : (W,) or None
         Unstable zeros by the exact long-memory test (computed per window for
-        up to :data:`ecogsteer.batch.MAX_CHANNELS_PER_WINDOW_STABILITY` channels).
+        up to :data:`ecogsteer.batch.MAX_CHANNELS_PER_WINDOW_STABILITY` channels, when all α >= 0).
     """
 
     alpha: np.ndarray

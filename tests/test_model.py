@@ -120,3 +120,11 @@ def test_long_memory_test_is_scale_free_for_large_networks():
     A = -0.3 * np.eye(n)
     A[5, 5] = 0.2
     assert stability_long_memory(np.full(n, 0.5), A, n_points=512).measure == 1
+
+
+def test_reed_test_accepts_negative_wavelet_orders():
+    # Reed/Gupta's Haar estimate can be negative; the one-step test is still eig(A + diag(α))
+    rep = stability_reed([-0.1, 0.4], [[0.2, 0.1], [0.0, 0.3]])
+    assert rep.measure == pytest.approx(max(abs(np.linalg.eigvals(np.array([[0.1, 0.1], [0.0, 0.7]])))))
+    with pytest.raises(ValueError, match="finite"):
+        stability_reed([np.nan, 0.4], np.eye(2))

@@ -1,0 +1,210 @@
+"""The fast paths of ``ecogsteer.estimation`` against simple direct computations (small cases)."""
+
+import unittest.mock
+
+import numpy as np
+import pytest
+from scipy import fft as sp_fft
+from scipy.special import binom
+
+from ecogsteer import estimation as est
+from ecogsteer.estimation import EstimationError, fit_window, haar_alpha, lasso_admm, profile_alpha
+
+
+def _walk(K, n, seed):
+    rng = np.random.default_rng(seed)
+    return np.cumsum(rng.standard_normal((K, n)), axis=0) * 0.1 + rng.standard_normal((K, n))
+
+
+def lasso_one_row(y, B, lam, max_iter=100, abstol=1e-4, reltol=1e-2):
+    """Boyd's lasso ADMM for one right-hand side, written plainly (explicit solve each iteration)."""
+    p = B.shape[1]
+    rho = 1.0 / lam
+    M = B.T @ B + rho * np.eye(p)
+    z = np.zeros(p)
+    w = np.zeros(p)
+    for k in range(max_iter):
+        x = np.linalg.solve(M, B.T @ y + rho * (z - w))
+        z_old = z
+        v = x + w
+        z = np.sign(v) * np.maximum(np.abs(v) - lam / rho, 0.0)
+        w = w + x - z
+        eps_pri = np.sqrt(p) * abstol + reltol * max(np.linalg.norm(x), np.linalg.norm(z))
+        eps_dual = np.sqrt(p) * abstol + reltol * np.linalg.norm(rho * w)
+        if np.linalg.norm(x - z) < eps_pri and np.linalg.norm(rho * (z - z_old)) < eps_dual:
+            return z, k + 1
+    return z, max_iter
+
+
+def _admm_inputs(Y, B, lam):
+    rho = 1.0 / lam
+    Minv = np.linalg.inv(B.T @ B + rho * np.eye(B.shape[1]))
+    return (Y @ B) @ Minv, rho * Minv, rho, lam / rho, np.sqrt(B.shape[1]) * 1e-4, 1e-2, 100
+
+
+@pytest.mark.parametrize("shape", [(6, 3), (3, 5), (8, 8)])
+def test_lasso_compiled_and_batched_paths_equal_the_plain_loop(shape):
+    rng = np.random.default_rng(sum(shape))
+    m, p = shape
+    B = rng.standard_normal(shape)
+    Y = rng.standard_normal((150, m)) * rng.choice([0.05, 1, 5], size=(150, 1))
+    loop = [lasso_one_row(y, B, 0.5) for y in Y]
+    U_ref = np.array([u for u, _ in loop])
+    it_ref = np.array([k for _, k in loop])
+    U, it = lasso_admm(Y, B, 0.5, return_iterations=True)  # compiled loop (Numba is a dependency)
+    assert est._compiled_admm() is not None
+    np.testing.assert_allclose(U, U_ref, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(it, it_ref)
+    with unittest.mock.patch.object(est, "_compiled_admm", lambda: None):  # the batched NumPy path
+        U_np, it_np = lasso_admm(Y, B, 0.5, return_iterations=True)
+    np.testing.assert_allclose(U_np, U_ref, rtol=0, atol=1e-9)
+    np.testing.assert_array_equal(it_np, it_ref)
+    assert it_ref.min() < it_ref.max()  # rows really stop at different iterations
+
+
+def test_lasso_kernel_interpreted_equals_compiled():
+    rng = np.random.default_rng(7)
+    B = rng.standard_normal((5, 3))
+    Y = rng.standard_normal((40, 5))
+    args = _admm_inputs(Y, B, 0.5)
+    out_py, it_py = np.empty((40, 3)), np.empty(40, np.int64)
+    est._admm_loop(*args, out_py, it_py)  # the same source, run by the interpreter
+    out_c, it_c = est._admm(*args)
+    np.testing.assert_allclose(out_c, out_py, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(it_c, it_py)
+
+
+def test_lasso_zero_iterations_and_bad_max_iter():
+    rng = np.random.default_rng(0)
+    U, it = lasso_admm(rng.standard_normal((5, 3)), np.eye(3), max_iter=0, return_iterations=True)
+    assert np.all(U == 0) and np.all(it == 0)
+    with pytest.raises(EstimationError, match="max_iter"):
+        lasso_admm(np.ones((2, 2)), np.eye(2), max_iter=-1)
+    with pytest.raises(EstimationError, match="max_iter"):
+        lasso_admm(np.ones((2, 2)), np.eye(2), max_iter=2.5)
+
+
+def _design(x, memory=None):
+    return est._Design(x, None, memory)
+
+
+@pytest.mark.parametrize("K,n", [(300, 3), (200, 12)])
+def test_cholesky_qr_design_equals_least_squares(K, n):
+    x = _walk(K, n, K + n)
+    d = _design(x)
+    X = x[:-1]
+    assert d.rank == n and est._cholesky_qr2(X) is not None
+    np.testing.assert_allclose(d.Ur @ d.Ur.T, np.eye(n), atol=1e-13)  # orthonormal rows
+    D = np.random.default_rng(1).standard_normal((n, K - 1))
+    coef = np.linalg.lstsq(X, D.T, rcond=None)[0].T
+    np.testing.assert_allclose(d.coupling(D), coef, rtol=0, atol=1e-10 * np.abs(coef).max())
+    np.testing.assert_allclose(d.residual(D), D - coef @ X.T, rtol=0, atol=1e-10 * np.abs(D).max())
+
+
+def test_rank_deficient_design_falls_back_to_the_svd():
+    x = _walk(400, 6, 3)
+    x = x - x.mean(axis=1, keepdims=True)  # common average reference: rank 5
+    assert est._cholesky_qr2(x[:-1]) is None
+    d = _design(x)
+    assert d.rank == np.linalg.matrix_rank(x[:-1]) == 5
+    D = np.random.default_rng(2).standard_normal((6, 399))
+    coef = np.linalg.lstsq(x[:-1], D.T, rcond=None)[0].T  # minimum norm
+    np.testing.assert_allclose(d.coupling(D), coef, atol=1e-9)
+
+
+@pytest.mark.parametrize("K", [8, 64, 513])
+def test_haar_alpha_equals_normalised_transform(K):
+    x = _walk(K, 4, K)
+    out = []
+    for c in x.T:  # orthonormal Haar, variances with ddof=1, np.polyfit
+        s = c - c.mean()
+        J = int(np.floor(np.log2(K)))
+        logv = []
+        for _ in range(J - 1):
+            m = len(s) // 2
+            d = (s[1 : 2 * m : 2] - s[: 2 * m : 2]) / np.sqrt(2)
+            s = (s[: 2 * m : 2] + s[1 : 2 * m : 2]) / np.sqrt(2)
+            logv.append(np.log2(np.var(d, ddof=1)))
+        out.append(np.polyfit(np.arange(1, J), logv, 1)[0] / 2)
+    np.testing.assert_allclose(haar_alpha(x), out, rtol=0, atol=1e-12)
+
+
+def test_haar_alpha_zero_detail_variance_is_an_error():
+    x = _walk(64, 3, 0)
+    x[:, 1] = np.repeat([0.0, 1.0], 32)  # a step: every detail but one is zero
+    with pytest.raises(EstimationError, match=r"zero variance in channel\(s\) \[1\]") as exc:
+        haar_alpha(x)
+    assert exc.value.channels == (1,)
+
+
+def test_kernel_basis_spans_the_gl_kernels():
+    n_terms, amax = 400, 2.5
+    nodes, basis, coeffs = est._kernel_basis(n_terms, amax)
+    np.testing.assert_allclose(basis @ basis.T, np.eye(basis.shape[0]), atol=1e-13)
+    j = np.arange(n_terms)
+    for a in (0.0, 0.37, 1.0, 1.91, 2.5):  # ψ(α, j) = (−1)^j C(α, j), projected on the basis
+        psi = (-1.0) ** j * binom(a, j)
+        np.testing.assert_allclose(basis.T @ (basis @ psi), psi, atol=1e-13)
+    assert not basis.flags.writeable and est._kernel_basis(n_terms, amax) is est._kernel_basis(n_terms, amax)
+
+
+def _direct_rss(x, i, a, memory=None):
+    K = len(x)
+    J = K if memory is None else memory + 1
+    j = np.arange(J)
+    d = np.convolve(x[:, i], (-1.0) ** j * binom(a, j))[:K][1:]
+    X = x[:-1]
+    r = d - X @ np.linalg.lstsq(X, d, rcond=None)[0]
+    return r @ r
+
+
+@pytest.mark.parametrize("K,n,memory", [(160, 4, None), (120, 3, 30), (12, 2, None), (7, 2, None)])
+def test_reduced_model_rss_equals_direct_regression(K, n, memory):
+    # K = 12 and 7: fewer equations than basis kernels (the triangles are padded with zeros)
+    x = _walk(K, n, K)
+    d = _design(x, memory)
+    red, _ = est._reduced(d, 2.5)
+    grid = np.array([0.0, 0.3, 0.95, 1.6, 2.5])
+    R = red.rss_grid(grid)
+    ref = np.array([[_direct_rss(x, i, a, memory) for i in range(n)] for a in grid])
+    np.testing.assert_allclose(R, ref, rtol=1e-9, atol=1e-12 * ref.max())
+    np.testing.assert_allclose(red.rss(np.full(n, 0.7), np.arange(n)),
+                               [_direct_rss(x, i, 0.7, memory) for i in range(n)], rtol=1e-9)
+
+
+def test_reduced_training_part_equals_its_own_regression():
+    x = _walk(200, 3, 9)
+    d, tr = _design(x), _design(x[:150])
+    _, red_tr = est._reduced(d, 2.5, tr)
+    ref = [_direct_rss(x[:150], i, 1.3) for i in range(3)]
+    np.testing.assert_allclose(red_tr.rss(np.full(3, 1.3), np.arange(3)), ref, rtol=1e-9)
+
+
+def test_profile_threads_give_the_same_answer():
+    x = _walk(300, 6, 4)
+    a = profile_alpha(x)
+    with unittest.mock.patch.object(est, "_CHUNK", 1 << 12), sp_fft.set_workers(2):  # several chunks
+        b = profile_alpha(x)
+    np.testing.assert_array_equal(a.alpha, b.alpha)
+    np.testing.assert_array_equal(a.ci, b.ci)
+
+
+def test_short_window_profile_fit():
+    x = _walk(9, 2, 5)  # q > K − 1
+    fit = fit_window(x, ci=False, holdout=0)
+    for i in range(2):
+        assert fit.rss[i] <= _direct_rss(x, i, 0.5) * (1 + 1e-9)
+    np.testing.assert_allclose(fit.rss, [_direct_rss(x, i, fit.alpha[i]) for i in range(2)], rtol=1e-9)
+
+
+def test_holdout_var1_equals_lstsq():
+    x = _walk(300, 3, 6)
+    fit = fit_window(x, estimator="wavelet", holdout=0.25)
+    K_tr = 225
+    A_var = np.linalg.lstsq(x[: K_tr - 1], x[1:K_tr], rcond=None)[0].T
+    tr = fit_window(x[:K_tr], estimator="wavelet", holdout=0)
+    j = np.arange(21)
+    D = np.column_stack([np.convolve(x[:, i], (-1.0) ** j * binom(tr.alpha[i], j))[:300] for i in range(3)])
+    e_model = D[K_tr:] - x[K_tr - 1 : -1] @ tr.A.T
+    e_var = x[K_tr:] - x[K_tr - 1 : -1] @ A_var.T
+    np.testing.assert_allclose(fit.rel_err_var1, np.linalg.norm(e_model) / np.linalg.norm(e_var), rtol=1e-9)

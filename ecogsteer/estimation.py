@@ -186,8 +186,11 @@ def haar_alpha(x) -> np.ndarray:
     Raises
     ------
     EstimationError
-        A level whose details have zero variance (the published code then
-        returns ``−inf``/NaN): quantised or piecewise-constant data.
+        Fewer than two levels with non-zero detail variance in a channel.  A
+        level whose details have zero variance (quantised data, where the
+        coarsest levels hold only a few coefficients) makes the published code
+        return ``−inf``/NaN; here that level is left out of that channel's
+        regression instead, which changes nothing when every level is usable.
     """
     x = _check_data(x, min_samples=8)
     K = x.shape[0]
@@ -195,7 +198,8 @@ def haar_alpha(x) -> np.ndarray:
     # Unnormalised sums a + b and differences b − a: at level j they are 2^{j/2} times the
     # orthonormal coefficients, so log2 var(b − a) = log2 var(d_j) + j and the slope is one more.
     s = x - x.mean(axis=0)
-    logvar = np.empty((n_scales - 1, x.shape[1]))
+    logvar = np.zeros((n_scales - 1, x.shape[1]))
+    usable = np.ones_like(logvar, dtype=bool)
     for level in range(n_scales - 1):
         m = s.shape[0] // 2
         a, b = s[: 2 * m : 2], s[1 : 2 * m : 2]
@@ -203,16 +207,23 @@ def haar_alpha(x) -> np.ndarray:
         s = a + b
         d -= d.mean(axis=0)
         var = np.einsum("kn,kn->n", d, d)
-        if not np.all(var > 0):  # the log-variance regression is undefined
-            bad = np.flatnonzero(~(var > 0))
-            raise EstimationError(
-                f"Haar slope: the detail coefficients of level {level + 1} (of {n_scales - 1}) have zero "
-                f"variance in channel(s) {bad.tolist()}: the wavelet order is undefined (quantised or "
-                "piecewise-constant data; use the profile estimator)", bad)
-        logvar[level] = np.log2(var / (m - 1))
-    j = np.arange(1, n_scales, dtype=float)
-    jc = j - j.mean()
-    slope = jc @ (logvar - logvar.mean(axis=0)) / (jc @ jc) - 1.0
+        usable[level] = var > 0
+        logvar[level, usable[level]] = np.log2(var[usable[level]] / (m - 1))
+    few = np.flatnonzero(usable.sum(axis=0) < 2)
+    if few.size:
+        raise EstimationError(
+            f"Haar slope: zero variance in channel(s) {few.tolist()} at all but at most one of the "
+            f"{n_scales - 1} wavelet levels: the wavelet order is undefined (quantised or piecewise-constant "
+            "data; use the profile estimator)", few)
+    j = np.arange(1, n_scales, dtype=float)[:, None]
+    if usable.all():  # the published regression, shared by every channel
+        jc = j[:, 0] - j.mean()
+        slope = jc @ (logvar - logvar.mean(axis=0)) / (jc @ jc) - 1.0
+    else:  # leave the zero-variance levels out of their channel's regression
+        w = usable.astype(float)
+        jm = (w * j).sum(axis=0) / w.sum(axis=0)
+        ym = (w * logvar).sum(axis=0) / w.sum(axis=0)
+        slope = (w * (j - jm) * (logvar - ym)).sum(axis=0) / (w * (j - jm) ** 2).sum(axis=0) - 1.0
     return slope / 2
 
 

@@ -208,3 +208,22 @@ def test_holdout_var1_equals_lstsq():
     e_model = D[K_tr:] - x[K_tr - 1 : -1] @ tr.A.T
     e_var = x[K_tr:] - x[K_tr - 1 : -1] @ A_var.T
     np.testing.assert_allclose(fit.rel_err_var1, np.linalg.norm(e_model) / np.linalg.norm(e_var), rtol=1e-9)
+
+
+def test_haar_alpha_leaves_out_a_zero_variance_level_of_one_channel():
+    # integer (quantised) data whose coarsest level (two details) has zero variance in channel 0:
+    # block sums q of 4 samples with q1 − q0 = q3 − q2
+    x0 = np.array([1, 4, 2, 7, 3, 0, 5, 9, 2, 2, 8, 1, 6, 3, 4, 3], dtype=float)
+    q = x0.reshape(4, 4).sum(axis=1)
+    assert q[1] - q[0] == q[3] - q[2]
+    x = np.column_stack([x0, np.arange(16.0) ** 1.5])
+    s = x[:, 0] - x[:, 0].mean()
+    logv = []
+    for level in (1, 2):
+        m = s.size // 2
+        d = (s[1 : 2 * m : 2] - s[: 2 * m : 2]) / np.sqrt(2)
+        s = (s[: 2 * m : 2] + s[1 : 2 * m : 2]) / np.sqrt(2)
+        logv.append(np.log2(np.var(d, ddof=1)))
+    got = haar_alpha(x)
+    assert np.isfinite(got).all()
+    np.testing.assert_allclose(got[0], np.polyfit([1, 2], logv, 1)[0] / 2, atol=1e-12)

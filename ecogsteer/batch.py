@@ -70,7 +70,8 @@ def fit_chunk(recording, job: WindowJob, i0: int, i1: int) -> dict:
     rows = []
     with threadpool_limits(1):
         wins = iter_windows(recording, window=job.window, step=job.step, history=job.history,
-                            preprocessing=job.preprocessing, t_min=job.starts[i0] / fs, t_max=job.stops[i1 - 1] / fs)
+                            preprocessing=job.preprocessing, t_min=job.starts[i0] / fs, t_max=job.stops[i1 - 1] / fs,
+                            scan_bad_channels=False)  # settled once by prepare_job
         for w in wins:
             try:
                 fit = fit_window(w.data, history=w.history, **job.fit_kwargs)
@@ -246,7 +247,7 @@ def prepare_job(recording, *, window, step, history, preprocessing, fit_kwargs, 
     found = recording.find_bad_channels(lo, hi, **preprocessing.thresholds)
     bads = preprocessing.select_bads(found)
     rec = recording.exclude(bads) if bads else recording
-    # the chunks must not rescan and drop channels window by window: bads are settled here
+    # the chunks must not rescan and drop channels chunk by chunk: bads are settled here
     prep = replace(preprocessing, detect_bads=False) if preprocessing.detect_bads else preprocessing
     job = WindowJob(window=window, step=step, history=history, preprocessing=prep, fit_kwargs=fit_kwargs,
                     starts=starts + lo, stops=stops + lo, sfreq=fs, steps=preprocessing.record(bads))

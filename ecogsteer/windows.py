@@ -186,6 +186,7 @@ def iter_windows(
     t_max: float | None = None,
     channels=None,
     chunk_seconds: float = 60.0,
+    scan_bad_channels: bool = True,
 ) -> Iterator[Window]:
     """Sliding, preprocessed windows of a recording or an in-memory array, one at a time.
 
@@ -212,6 +213,10 @@ def iter_windows(
         Names of an array's columns (default ``ch1, ch2, …``).
     chunk_seconds : float
         Chunk length of the bad-channel scan.
+    scan_bad_channels : bool
+        False when the caller has already excluded the bad channels over the
+        analysed stretch (as :func:`ecogsteer.batch.prepare_job` does once for
+        all chunks); a non-finite sample met later is still an error.
 
     Returns
     -------
@@ -257,7 +262,8 @@ def iter_windows(
             )
         ratio = resample_ratio(fs, prep.resample_to) if prep.resample_to is not None else (1, 1)
         scan_lo, scan_hi = max(0, lo - n_hist - pad), min(src.n_samples, hi + pad)
-        found = src.find_bad_channels(scan_lo, scan_hi, chunk_seconds=chunk_seconds, **prep.thresholds)
+        found = (src.find_bad_channels(scan_lo, scan_hi, chunk_seconds=chunk_seconds, **prep.thresholds)
+                 if scan_bad_channels else {})
         bads = prep.select_bads(found)
         if bads:
             src = src.exclude(bads)

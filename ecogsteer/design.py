@@ -131,8 +131,9 @@ def steer(problem: SteeringProblem) -> SteeringResult:
             u_tilde = qp.u_tilde
 
     x_design = propagate(design, problem.x0, u_tilde @ net.B.T, memory=J)
-    x_cl = propagate(closed_loop(net, problem.alpha_d, problem.A_d, K, memory=J),
-                     problem.x0, u_tilde @ net.B.T)
+    # with full memory the closed loop is the design loop; with J lags the plant keeps its whole memory
+    x_cl = x_design if J is None else propagate(closed_loop(net, problem.alpha_d, problem.A_d, K, memory=J),
+                                                problem.x0, u_tilde @ net.B.T)
     u = combined_input(net, problem.alpha_d, x_cl, u_tilde, K, memory=J)
     x = simulate(net, problem.x0, u)                       # independent verification
     try:

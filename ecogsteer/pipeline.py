@@ -123,11 +123,11 @@ def _table(where, cls, d, **extra):
         d = {}
     if not isinstance(d, dict):
         raise PipelineError(f"{where} must be a table")
-    names = {f.name for f in fields(cls)} - set(extra)
+    names = {f.name for f in fields(cls)} - set(extra) - {"_where"}
     unknown = sorted(set(d) - names)
     if unknown:
         raise PipelineError(f"{where}: unknown key(s) {', '.join(unknown)} (allowed: {', '.join(sorted(names))})")
-    return cls(**d, **extra, _where=where) if "_where" in {f.name for f in fields(cls)} else cls(**d, **extra)
+    return cls(**d, **extra, _where=where)
 
 
 @dataclass(frozen=True)

@@ -37,6 +37,7 @@ def _cmd_steer(args) -> int:
 
 
 def _cmd_estimate(args) -> int:
+    from .estimation import DEFAULT_ALPHA_MAX
     from .preprocess import Preprocessing
     from .workflow import estimate_recording, write_estimates
 
@@ -48,7 +49,7 @@ def _cmd_estimate(args) -> int:
         args.recording, window=args.window, step=args.step, channels=args.channels, n_channels=args.n_channels,
         estimator=args.estimator, memory=memory, history=history, preprocessing=prep, onset=args.onset,
         offset=args.offset, sfreq=args.sfreq, t_min=args.t_min, t_max=args.t_max,
-        **({} if args.alpha_max is None else {"alpha_max": args.alpha_max}),
+        alpha_max=DEFAULT_ALPHA_MAX if args.alpha_max is None else args.alpha_max,
         unknown_inputs=args.unknown_inputs, ci=not args.no_ci, progress=not args.no_progress)
     files = write_estimates(args.out, result)
     if args.export_problem:

@@ -130,7 +130,8 @@ def _estimate_recordings(p: Pipeline, recordings, out: Path, *, parallel, schedu
             for key, m in zip(("pre", "ictal"), select_models(result, pre=pre, ictal=ictal)):
                 selected[key] = {"alpha": m.alpha, "A": m.A, "t": float(np.mean(m.relative)),
                                  "t_start": m.t_start, "t_stop": m.t_stop, "windows": list(m.windows),
-                                 "state": m.x_end * 1e6}  # steering states in µV
+                                 "state": m.x_end * 1e6,  # steering states in µV
+                                 "channels": list(result.channels)}
         _log_recording(rerun, rec, result)
         if selected:
             for key in ("pre", "ictal"):
@@ -193,7 +194,10 @@ def _x_from(value, which, models, n, where):
 
 
 def _problems(p: Pipeline, spec, selected: dict):
-    """The steering problems of one ``[[steer]]`` table (one per recording for ``selected``)."""
+    """The steering problems of one ``[[steer]]`` table (one per recording for ``selected``).
+
+    Returns a list of ``(name, problem, graph or None, state names or None)``.
+    """
     from .model import DTLFON
     from .paper import HUP64, TOY
     from .problem import QPConstraints, SteeringProblem, problem_from_dict
@@ -205,26 +209,26 @@ def _problems(p: Pipeline, spec, selected: dict):
     if spec.source == "paper:toy":
         return [(spec.name, SteeringProblem(DTLFON(TOY["alpha"], TOY["A"], TOY["B"]), TOY["alpha_d"], TOY["A_d"],
                                             TOY["x0"], TOY["xd"], spec.horizon or TOY["horizon"], name=spec.name,
-                                            **common), None)]
+                                            **common), None, None)]
     if spec.source == "paper:hup64":
         net = DTLFON(HUP64["alpha"], HUP64["A"], HUP64["B"])
         x0 = _x_from(spec.x0, "zeros", None, 6, where)
         xd = _x_from(spec.xd, "ones", None, 6, where)
         return [(spec.name, SteeringProblem(net, HUP64["alpha_d"], HUP64["A_d"], x0, xd, spec.horizon or 100,
-                                            name=spec.name, **common), None)]
+                                            name=spec.name, **common), None, None)]
     if spec.source.startswith("topology:"):
         kind = spec.source.split(":", 1)[1]
         pr, G = topology_problem(kind, n=spec.n, seed=spec.seed, horizon=spec.horizon or 60,
                                  memory=spec.memory, method=spec.method)
         from dataclasses import replace
-        return [(spec.name, replace(pr, constraints=cons, name=spec.name), G)]
+        return [(spec.name, replace(pr, constraints=cons, name=spec.name), G, None)]
     if spec.source == "inline":
         d = {"horizon": spec.horizon or 100, "memory": "full" if spec.memory is None else spec.memory,
              "method": spec.method, "network": spec.network, "target": spec.target, "state": spec.state}
         if spec.constraints:
             d["constraints"] = spec.constraints
         try:
-            return [(spec.name, problem_from_dict(d, source=where, name=spec.name), None)]
+            return [(spec.name, problem_from_dict(d, source=where, name=spec.name), None, None)]
         except ValueError as exc:
             raise PipelineError(str(exc)) from None
     out = []
@@ -237,7 +241,7 @@ def _problems(p: Pipeline, spec, selected: dict):
         xd = _x_from(spec.xd, b, models, n, where)
         name = spec.name if len(selected) == 1 else f"{rec_name}_{spec.name}"
         out.append((name, SteeringProblem(net, dst["alpha"], dst["A"], x0, xd, spec.horizon or 100, name=name,
-                                          **common), None))
+                                          **common), None, src["channels"]))
     return out
 
 
@@ -334,7 +338,7 @@ def run_pipeline(p: Pipeline | str | os.PathLike, out, *, rerun: str | None = No
                                         "in [[recordings]])")
                 problems += [(spec, *t) for t in _problems(p, spec, selected)]
             single = len(problems) == 1
-            for spec, name, problem, graph in problems:
+            for spec, name, problem, graph, chans in problems:
                 result = steer(problem)
                 folder = out if single else out / name
                 files = write_steering(folder, result)
@@ -342,7 +346,7 @@ def run_pipeline(p: Pipeline | str | os.PathLike, out, *, rerun: str | None = No
                     "status", "final_error", "final_error_bound", "reachability_rank", "parameters_feasible",
                     "state_reachable", "energy_u", "energy_u_tilde", "A_mismatch", "alpha_unsteered")}
                 run["files"] += [str(f.relative_to(out)) for f in files.values()]
-                chans = _state_names(problem, selected, recordings)
+                chans = chans or [f"x{i + 1}" for i in range(problem.network.n)]
                 steering_items.append({"name": name, "arrays": result.arrays(), "summary": result.summary,
                                        "channels": chans})
                 rrv.log_steering(rec_stream, name, x=result.x, u=result.u, u_tilde=result.u_tilde, K=result.K,
@@ -379,13 +383,6 @@ def run_pipeline(p: Pipeline | str | os.PathLike, out, *, rerun: str | None = No
     run["stages"] = [asdict(s) for s in stages]
     atomic_write_json(out / "run.json", run)
     return run
-
-
-def _state_names(problem, selected, recordings):
-    n = problem.network.n
-    if recordings and len(recordings[0][2].channels) == n:
-        return list(recordings[0][2].channels)
-    return [f"x{i + 1}" for i in range(n)]
 
 
 def _models_section(p, selected, recordings, truth):

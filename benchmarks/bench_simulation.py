@@ -3,8 +3,10 @@
 Baseline: the direct full-memory loop (``propagate(..., method="direct")``,
 ``O(T² n)``: every step sums its whole past).  At T = 100,000 it would take
 many minutes, so it is timed on a prefix and **extrapolated quadratically**;
-the table says so.  ecogsteer: :func:`ecogsteer.model.simulate` (the online
-divide-and-conquer path).  Agreement is checked on the prefix.
+the table says so.  ecogsteer: :func:`ecogsteer.model.simulate` (the fast
+path: the far-field recursion beyond 32 lags, divide and conquer within).
+Agreement is checked on the prefix, both for a run of the prefix alone and
+for the first steps of the full-length run.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ def run(verbose=True, T=100_000, T_prefix=5_000):
             t_fast, x = best_of(lambda: simulate(net, x0, u), repeat=2, warmup=1)
             xp = simulate(net, x0, u[:T_prefix])
         t_pre, xd = best_of(lambda: simulate(net, x0, u[:T_prefix], method="direct"), repeat=1, warmup=0)
-    agree = rel_diff(xp, xd)
+    agree = max(rel_diff(xp, xd), rel_diff(x[: T_prefix + 1], xd))
     t_base = t_pre * (T / T_prefix) ** 2
     say(f"[simulation] n = {net.n}, T = {T}: {t_fast:.2f} s; direct loop on the first {T_prefix} steps "
         f"{t_pre:.2f} s → EXTRAPOLATED (×(T/{T_prefix})²) to {t_base:.0f} s; "

@@ -5,7 +5,8 @@ Baseline: the straightforward recursion of Theorem 4,
 vectorised in NumPy (one batched BLAS product over the whole past per step), followed
 by the same minimum-energy solve as ecogsteer (:func:`min_energy_input` with
 the blocks given).  ecogsteer: :func:`min_energy_input` from scratch (fast
-blocks by the online divide-and-conquer convolution, then the solve).
+blocks by :func:`ecogsteer.model.propagate`: the far-field recursion beyond
+32 lags, divide and conquer within; then the solve).
 
 Run ``python benchmarks/bench_steering.py``; ``--large-child`` runs the
 ``n = 32, T = 10,000`` case alone and prints JSON (used in a subprocess to

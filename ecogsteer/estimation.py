@@ -79,8 +79,8 @@ WAVELET_MEMORY = 20
 DEFAULT_ALPHA_MAX = 2.5
 _GOLDEN = 0.5 * (3.0 - np.sqrt(5.0))
 _SQRT_EPS = np.sqrt(np.finfo(float).eps)
-#: Largest batch (channels × basis kernels × FFT length) convolved at once (1 MB of output, in cache).
-_CHUNK = 1 << 17
+#: Largest batch (channels × basis kernels × FFT length) convolved at once (4 MB of output).
+_CHUNK = 1 << 19
 #: Relative singular value below which a GL kernel direction is dropped (rounding level).
 _BASIS_TOL = 1e-15
 #: Profile search defaults: grid step, tolerance on α̂ and on the interval ends.
@@ -452,12 +452,16 @@ def _reduced(design: _Design, alpha_max: float, train: _Design | None = None):
     S_tr = None if train is None else np.empty((n, q, q))
 
     def channels(g0, g1):  # channels g0 … g1−1, `step` at a time, with their own work arrays
+        # (reused: a fresh large array costs a page fault per 4 kB on every chunk)
         R = np.empty((step * q, K1))
         R_tr = None if train is None else np.empty((step * q, train.K - 1))
+        spec = np.empty((step, q, Bf.shape[-1]), complex)
+        conv = np.empty((step, q, N))
         for c0 in range(g0, g1, step):
             c1 = min(g1, c0 + step)
             mq = (c1 - c0) * q
-            y = sp_fft.irfft(design.Xf[c0:c1, None, :] * Bf, n=N, axis=-1, workers=1).reshape(mq, N)
+            np.multiply(design.Xf[c0:c1, None, :], Bf, out=spec[: c1 - c0])
+            y = np.fft.irfft(spec[: c1 - c0], n=N, axis=-1, out=conv[: c1 - c0]).reshape(mq, N)
             _residual_triangles(y[:, lo : lo + K1], design, R[:mq], S[c0:c1])
             if train is not None:
                 _residual_triangles(y[:, lo : lo + train.K - 1], train, R_tr[:mq], S_tr[c0:c1])

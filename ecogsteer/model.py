@@ -16,10 +16,11 @@ One engine, :func:`propagate`, runs all of them: simulation under an input,
 free responses ``G_k x0`` and the blocks ``G_k B`` of the reachability matrix
 (state of shape ``(n, m)``).  The fast path is an online (divide-and-conquer)
 convolution of the memory term whose block products are done by FFT or as
-Toeplitz matrix products (BLAS), whichever is cheaper for the block shape —
-``O(T log² T)`` for long horizons and narrow states, BLAS-bound for wide ones
-such as ``G_k B``; ``method="direct"`` is the plain ``O(T²)`` loop kept as the
-reference.
+Toeplitz matrix products (BLAS), whichever is cheaper for the block shape;
+with full memory, the lags beyond one block of 32 steps are carried by a
+recursion of about 30–50 states per entry (a shift-invariant basis of the GL
+kernels, :class:`_FarField`), so a long horizon costs ``O(T)``.
+``method="direct"`` is the plain ``O(T²)`` loop kept as the reference.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from scipy import fft as sp_fft
+from scipy import linalg
 from scipy.linalg import blas
 
 from .fractional import as_orders, gl_weights
@@ -237,8 +239,11 @@ def propagate(loop: MemoryLoop, x0, forcing=None, horizon: int | None = None,
         the memory term in which every block product is done by FFT or by BLAS
         (explicit Toeplitz blocks near the diagonal and, for states with many
         columns, interpolated far-lag blocks checked to 1e-14 against the
-        exact weights), whichever is cheaper for its size; ``O(T log² T)`` for
-        long horizons.  ``"direct"``: the plain ``O(T²)`` loop (reference).
+        exact weights), whichever is cheaper for its size; with full memory
+        and ``T >= 256``, the lags beyond 32 steps come from a recursion on a
+        shift-invariant basis of the kernels, checked to 1e-13 of the far
+        weights (:class:`_FarField`), so the cost grows like ``T``.
+        ``"direct"``: the plain ``O(T²)`` loop (reference).
         ``"auto"`` picks direct for short memory.
 
     Returns
@@ -334,6 +339,11 @@ def _lag_channels(loop, n_lags, T):
             g[3] = min(g[3], t.memory + 1)
     keys = ([None] if None in groups else []) + [k for k in groups if k is not None]
     return [(groups[k][0], groups[k][1], (int(np.ceil(groups[k][2])) + 2, groups[k][3])) for k in keys]
+
+
+def _loop_orders(loop):
+    # every order β of the loop's memory terms (the far-field basis is chosen for all of them)
+    return np.unique(np.concatenate([t.order for t in loop.terms])) if loop.terms else np.zeros(0)
 
 
 # Rough single-core costs (seconds) that choose FFT or BLAS for each block product.
@@ -589,15 +599,120 @@ class _BlockProducts:
         return Tr
 
 
-def _propagate_fast(loop, X, F, n_lags, leaf=None, merge="auto"):
+# The far field (lags beyond one block) through a shift-invariant basis (see _FarField).
+_FAR_BLOCK = 32            # block length b; lags >= b + 1 are the far field
+_FAR_MIN_HORIZON = 256     # shorter horizons: divide and conquer only
+_FAR_TOL = 1e-13           # largest kernel error, relative to each row's largest far weight
+_FAR_QUAD_STEP = 0.2       # trapezoidal step in log s of the integral representation
+_FAR_SELECT_TOL = 1e-16    # pivoted-QR cut of the scaled exponential columns
+_FAR_SELECT_ROWS = 600     # lags used to select them: the first ones and a geometric grid
+
+
+class _FarField:
+    """The memory sums over lags ``j >= b + 1`` by a recursion of ``q`` states per entry.
+
+    For ``j > β > −1`` (non-integer β),
+    ``ψ(β, j) = Γ(j − β)/(Γ(−β) Γ(j + 1)) = −(sin πβ / π) ∫_0^∞ e^{−s(j−β)} (1 − e^{−s})^β ds``
+    (Euler's Beta integral with ``t = e^{−s}``), so every far kernel is a
+    positive mixture of decaying exponentials ``e^{−s j}`` with nodes shared by
+    all orders.  The integral is discretised by the trapezoidal rule in
+    ``log s``; the columns ``e^{−s (j − j0)}``, ``j0 = b + 1``, weighted by the
+    largest coefficient any of the loop's orders gives them, are thinned by a
+    column-pivoted QR to ``q`` nodes (about 30–50) and orthonormalised to
+    ``Q`` (``J × q``, ``J`` far lags).  The span of exponentials is invariant
+    under a shift of the lag, ``Q[e + 1] = Q[e] Φ`` (Φ from least squares on
+    the well-conditioned ``Q``), so with each row's coefficients
+    ``a_i = Qᵀ w_i``,
+
+        w_i[j0 + t + e] ≈ Q[e] Φ^t a_i,      Q[e' + βb] = Q[e'] (Φ^b)^β,
+
+    and the far sum of output ``k0 + t`` of a block is ``P_t · Y`` with
+    ``P_t = Φ^t a`` and ``Y = Σ_e Q[e]ᵀ x[k0 − b − 1 − e]``, which moves one
+    block on as ``Y ← (Φ^b)ᵀ Y + G x[block]``: two products shared by all rows
+    and one batched product per row, ``O(q)`` per step and entry instead of
+    ``O(T)``.  The kernel this recursion applies is checked against the exact
+    weights on every far lag of the block's first, middle and last output; a
+    basis whose error exceeds ``1e-13`` of a row's largest far weight is not
+    used (:func:`_far_field` returns ``None``).
+    """
+
+    def __init__(self, block, W, P):
+        # W = [G | (Φ^b)ᵀ] moves Y on: Y ← W [x[block]; Y];  P[c] (n, b, q): P_t of each row
+        self.block, self.W, self.P = block, W, P
+        self.q = W.shape[0]
+
+
+def _far_field(chans, orders, T, b=_FAR_BLOCK, tol=_FAR_TOL):
+    """A checked :class:`_FarField` for the channels, or ``None`` when it does not apply.
+
+    It applies when every channel is smooth (full memory) on the far lags
+    ``b + 1 … T − 1``, the orders are above −1 and at least one is not an
+    integer, and the recursion's kernel passes the check.
+    """
+    j0 = b + 1
+    J = T - j0  # far lags j0 … T−1 (offsets e = j − j0 = 0 … J−1)
+    if J < 2 * b or any(lo > j0 or hi < T for _, _, (lo, hi) in chans):
+        return None
+    beta = orders[np.abs(orders - np.rint(orders)) > 1e-12]
+    if beta.size == 0 or beta.min() <= -1:
+        return None
+    h = _FAR_QUAD_STEP
+    s = np.exp(np.arange(np.log(1e-17 / T), np.log(45.0 / j0) + h, h))
+    # |coefficient| of e^{−s (j − j0)} per order, relative to that order's largest far weight |ψ(β, j0)|
+    with np.errstate(under="ignore"):
+        coef = (np.abs(np.sin(np.pi * beta))[:, None] / np.pi * h * s * np.exp(s * (beta[:, None] - j0))
+                * (-np.expm1(-s)) ** beta[:, None])
+        scale = (coef / np.abs(gl_weights(beta, j0 + 1)[j0])[:, None]).max(axis=0)
+        keep = scale > 1e-20 * scale.max()
+        s, scale = s[keep], scale[keep]
+        rows = np.arange(J)
+        if J > _FAR_SELECT_ROWS:
+            k = _FAR_SELECT_ROWS // 3
+            rows = np.unique(np.concatenate([rows[:k], np.rint(np.geomspace(k, J - 1, 2 * k)).astype(int)]))
+        R, perm = linalg.qr(np.exp(-np.outer(rows, s)) * scale, mode="r", pivoting=True)
+        d = np.abs(np.diag(R))
+        sel = perm[: int(np.sum(d > _FAR_SELECT_TOL * d[0]))]
+        Q = linalg.qr(np.exp(-np.outer(np.arange(J), s[sel])) * scale[sel], mode="economic")[0]
+    Phi = np.linalg.lstsq(Q[:-1], Q[1:], rcond=None)[0]
+    Phib = np.linalg.matrix_power(Phi, b)
+    q = Q.shape[1]
+    # the rows the recursion effectively uses: Reff[e' + βb] = Q[e'] (Φ^b)^β
+    Reff = np.empty((J, q))
+    Reff[:b] = Q[:b]
+    for e in range(b, J, b):
+        Reff[e : e + b] = Reff[e - b : min(J, e + b) - b] @ Phib
+    P = []
+    for _, w, _ in chans:
+        wf = w[j0:T]                          # (J, n)
+        Pt = np.empty((b, q, wf.shape[1]))
+        Pt[0] = Q.T @ wf
+        for t in range(1, b):
+            Pt[t] = Phi @ Pt[t - 1]
+        big = np.abs(wf).max(axis=0)
+        big = np.where(big > 0, big, 1.0)
+        for t in sorted({0, b // 2, b - 1}):
+            err = np.abs(Reff[: J - t] @ Pt[t] - w[j0 + t : T]).max(axis=0)
+            if not np.all(err <= tol * big):
+                return None
+        P.append(np.ascontiguousarray(Pt.transpose(2, 0, 1)))  # (n, b, q)
+    return _FarField(b, np.ascontiguousarray(np.hstack([Q[:b][::-1].T, Phib.T])), P)
+
+
+def _propagate_fast(loop, X, F, n_lags, leaf=None, merge="auto", block=None):
     """Online divide-and-conquer convolution of the memory term (the fast path).
 
     The horizon is split in halves recursively (the first half the longer);
     once the first half ``[lo, mid)`` is known, its whole contribution to the
     memory sums of the second half is added at once (:class:`_BlockProducts`),
-    so that each leaf only sums the lags inside itself.  Exact up to rounding:
-    every (output, lag) pair is summed once.  ``leaf`` and ``merge`` (``"fft"``
-    or ``"gemm"`` to force one kind of block product) are for tests.
+    so that each leaf only sums the lags inside itself.  Every (output, lag)
+    pair is summed once.
+
+    With full memory on a long horizon the horizon is first cut into blocks of
+    ``b = 32`` steps: the lags beyond one block come from the recursion of
+    :class:`_FarField` (checked to 1e-13 of the far weights), the previous
+    block is one exact block product, and each block itself is solved by the
+    divide and conquer.  ``leaf``, ``merge`` (``"fft"`` or ``"blas"`` to force
+    one kind of block product) and ``block`` (``0``: no far field) are for tests.
     """
     T = X.shape[0] - 1
     n, m = loop.n, X.shape[2]
@@ -612,13 +727,12 @@ def _propagate_fast(loop, X, F, n_lags, leaf=None, merge="auto"):
     products = _BlockProducts(chans, n, m, T, merge)
     if leaf is None:
         leaf = _LEAF_WIDE if n * m >= _WIDE else _LEAF
-    tmp = np.empty((n, m))
 
     def run_leaf(lo, hi):
         for k in range(lo, hi):
             start = max(lo, k - n_lags + 1)
             x = X[k + 1]
-            x += np.matmul(A0, X[k], out=tmp)
+            blas.dgemm(1.0, X[k].T, A0.T, beta=1.0, c=x.T, overwrite_c=1)  # x += Ã_0 x[k], in place
             for (L, w, _), C in zip(chans, acc):
                 if start < k:  # lags inside the leaf: x[start … k−1] with w[k−start … 1]
                     c = np.einsum("jn,jnm->nm", w[k - start : 0 : -1], X[start:k])
@@ -642,7 +756,35 @@ def _propagate_fast(loop, X, F, n_lags, leaf=None, merge="auto"):
             products.add(X, acc, s0, mid, out_hi)
         solve(mid, hi)
 
-    solve(0, T)
+    b = _FAR_BLOCK if block is None else block
+    far = None
+    if b and n_lags >= T and T >= max(_FAR_MIN_HORIZON, 4 * b):
+        far = _far_field(chans, _loop_orders(loop), T, b)
+    if far is None:
+        solve(0, T)
+        return
+    q, nm = far.q, n * m
+    # Z = [x[block]; Y] stacked, two buffers in turn (Y of the next block is written below)
+    Z, Z_next = np.zeros((b + q, nm)), np.zeros((b + q, nm))
+    for k0 in range(0, T, b):
+        k1 = min(T, k0 + b)
+        g = k1 - k0
+        if k0 >= 2 * b:
+            # block [k0 − 2b, k0 − b) joins the far field: Y ← G x[block] + (Φ^b)ᵀ Y
+            Z[:b] = X[k0 - 2 * b : k0 - b].reshape(b, nm)
+            np.matmul(far.W, Z, out=Z_next[b:])
+            Z, Z_next = Z_next, Z
+            Yv = Z[b:].reshape(q, n, m).transpose(1, 0, 2)  # (n, q, m)
+            for P, C in zip(far.P, acc):
+                out = products._buffer("far_out", (n, g, m))
+                np.matmul(P[:, :g], Yv, out=out)  # far sums of outputs k0 … k1−1
+                if C is None:
+                    X[k0 + 1 : k1 + 1] -= out.transpose(1, 0, 2)
+                else:
+                    C[:, T - k1 : T - k0] += out[:, ::-1]
+        if k0 >= b:
+            products.add(X, acc, k0 - b, k0, k1)  # lags from the previous block
+        solve(k0, k1)
 
 
 def simulate(model: DTLFON, x0, u, memory=None, method: str = "auto") -> np.ndarray:

@@ -1,8 +1,9 @@
 """Every fast path against its simple reference, on small cases (issue 5).
 
 * the divide-and-conquer engine (FFT and Toeplitz-BLAS block products, any
-  leaf length, cached and chunked Toeplitz blocks) against a brute-force
-  recursion with explicit matrix kernels and Gamma-function weights;
+  leaf length, cached and chunked Toeplitz blocks, the far-field recursion)
+  against a brute-force recursion with explicit matrix kernels and
+  binomial weights;
 * the Cholesky (well-conditioned) route of the minimum-energy input against
   the thin-QR route and an explicit least-squares solve;
 * the reduced and condensed QP formulations against the full one.
@@ -141,6 +142,60 @@ def test_interpolated_sub_blocks_are_checked_and_rejected_across_a_memory_cutoff
     # accepted exactly when the lags of the sub-block stay below the memory cutoff (lag 301)
     assert all(ok == (hi <= 300) for (lo, hi), ok in flags.items())
     assert any(flags.values()) and not all(flags.values())
+
+
+def full_memory_loop(rng, n, p=2):
+    # a diagonal term with orders below and above 1, an integer order and order 0, and a full-memory matrix term
+    L = rng.normal(size=(n, n)) * 0.2
+    orders = rng.uniform(0.05, 1.9, n)
+    orders[:2] = [1.0, 0.0]
+    return MemoryLoop(-0.5 * np.eye(n) + rng.normal(0, 0.05, (n, n)), rng.normal(size=(n, p)),
+                      (MemoryTerm(None, orders), MemoryTerm(L, rng.uniform(0.1, 0.9, n))))
+
+
+@pytest.mark.parametrize("block", [8, 13])
+def test_far_field_recursion_matches_brute_force(block):
+    rng = np.random.default_rng(68)
+    n, T = 4, 300
+    loop = full_memory_loop(rng, n)
+    chans = model._lag_channels(loop, T, T)
+    far = model._far_field(chans, model._loop_orders(loop), T, block)
+    assert far is not None and 10 <= far.q <= 60  # the test runs the recursion, with a small basis
+    F = rng.normal(size=(T, n, 2))
+    X0 = rng.normal(size=(n, 2))
+    ref = brute_propagate(loop, X0, F)
+    X = np.empty((T + 1, n, 2))
+    X[0] = X0
+    model._propagate_fast(loop, X, F, T, block=block)
+    assert relerr(X, ref) <= 1e-11
+
+
+def test_far_field_on_a_wide_state_and_a_long_horizon_matches_direct():
+    rng = np.random.default_rng(69)
+    n, m, T = 8, 40, 1500  # n·m >= 256 with the default block of 32
+    loop = DTLFON(rng.uniform(0.1, 2.4, n), -0.6 * np.eye(n) + 0.05 * rng.normal(size=(n, n))).loop()
+    X0 = rng.normal(size=(n, m))
+    assert model._far_field(model._lag_channels(loop, T, T), model._loop_orders(loop), T) is not None
+    d = propagate(loop, X0, horizon=T, method="direct")
+    assert relerr(propagate(loop, X0, horizon=T, method="fft"), d) <= 1e-12
+
+
+def test_far_field_declines_where_it_does_not_apply(monkeypatch):
+    rng = np.random.default_rng(70)
+    n, T = 3, 400
+    orders = rng.uniform(0.2, 0.8, n)
+    truncated = MemoryLoop(-0.4 * np.eye(n), np.eye(n), (MemoryTerm(None, orders, memory=300),))
+    integer = DTLFON([1.0, 2.0, 0.0], -0.4 * np.eye(n)).loop()
+    full = DTLFON(orders, -0.4 * np.eye(n)).loop()
+    for loop, ok in ((truncated, False), (integer, False), (full, True)):
+        far = model._far_field(model._lag_channels(loop, T, T), model._loop_orders(loop), T, 16)
+        assert (far is not None) == ok
+    assert model._far_field(model._lag_channels(full, T, T), model._loop_orders(full), 40, 16) is None  # short
+    # a basis too small to meet the check is refused, and the engine falls back to divide and conquer
+    monkeypatch.setattr(model, "_FAR_SELECT_TOL", 1e-4)
+    assert model._far_field(model._lag_channels(full, T, T), model._loop_orders(full), T, 16) is None
+    F = rng.normal(size=(T, n))
+    assert relerr(propagate(full, np.zeros(n), F, method="fft"), brute_propagate(full, np.zeros(n), F)) <= 1e-11
 
 
 def test_fast_path_reports_divergence():

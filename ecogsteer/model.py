@@ -25,6 +25,7 @@ kernels, :class:`_FarField`), so a long horizon costs ``O(T)``.
 
 from __future__ import annotations
 
+import contextlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -289,7 +290,7 @@ def propagate(loop: MemoryLoop, x0, forcing=None, horizon: int | None = None,
             method = "direct" if n_lags <= 2 * _LEAF else "fft"
         if method not in ("direct", "fft"):
             raise ValueError(f"method must be 'auto', 'fft' or 'direct', got {method!r}")
-        with np.errstate(over="ignore", invalid="ignore"):
+        with np.errstate(over="ignore", invalid="ignore"), _blas_threads(n, m, T):
             (_propagate_direct if method == "direct" else _propagate_fast)(loop, X, F, n_lags)
         if not np.all(np.isfinite(X)):
             k = int(np.argmax(~np.all(np.isfinite(X.reshape(T + 1, -1)), axis=1)))
@@ -297,6 +298,28 @@ def propagate(loop: MemoryLoop, x0, forcing=None, horizon: int | None = None,
                 f"the state left the float64 range at step {k} of {T}: the loop is unstable "
                 "over this horizon (shorten the horizon or stabilise the loop)")
     return X[:, :, 0] if vector else X
+
+
+#: Per-step products below this many multiply-adds (n² m) run on one BLAS thread, and
+#: only propagations of at least _SERIAL_MIN_WORK entries (T n m) switch (it costs ~1 ms).
+_SERIAL_GEMM_MAX = 1 << 22
+_SERIAL_MIN_WORK = 1 << 20
+
+
+def _blas_threads(n, m, T):
+    """One BLAS thread for a long propagation made of small products, else no change.
+
+    Every step multiplies ``n × n`` by ``n × m`` and the block products are
+    batches of small matrices: with more BLAS threads each call pays a thread
+    hand-off that costs more than it saves (on a 2-core machine the
+    ``n = p = 128, T = 1000`` blocks ran four times slower with two OpenBLAS
+    threads).  The limit (threadpoolctl) holds for the call and is restored.
+    """
+    if n * n * m > _SERIAL_GEMM_MAX or T * n * m < _SERIAL_MIN_WORK:
+        return contextlib.nullcontext()
+    from threadpoolctl import threadpool_limits
+
+    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _propagate_direct(loop, X, F, n_lags):
@@ -604,7 +627,7 @@ _FAR_BLOCK = 32            # block length b; lags >= b + 1 are the far field
 _FAR_MIN_HORIZON = 256     # shorter horizons: divide and conquer only
 _FAR_TOL = 1e-13           # largest kernel error, relative to each row's largest far weight
 _FAR_QUAD_STEP = 0.2       # trapezoidal step in log s of the integral representation
-_FAR_SELECT_TOL = 1e-16    # pivoted-QR cut of the scaled exponential columns
+_FAR_SELECT_TOLS = (1e-14, 1e-16)  # pivoted-QR cuts of the scaled exponential columns, tried in turn
 _FAR_SELECT_ROWS = 600     # lags used to select them: the first ones and a geometric grid
 
 
@@ -618,7 +641,7 @@ class _FarField:
     all orders.  The integral is discretised by the trapezoidal rule in
     ``log s``; the columns ``e^{−s (j − j0)}``, ``j0 = b + 1``, weighted by the
     largest coefficient any of the loop's orders gives them, are thinned by a
-    column-pivoted QR to ``q`` nodes (about 30–50) and orthonormalised to
+    column-pivoted QR to ``q`` nodes (about 30–50; a smaller cut first, a larger one if the check fails) and orthonormalised to
     ``Q`` (``J × q``, ``J`` far lags).  The span of exponentials is invariant
     under a shift of the lag, ``Q[e + 1] = Q[e] Φ`` (Φ from least squares on
     the well-conditioned ``Q``), so with each row's coefficients
@@ -670,8 +693,19 @@ def _far_field(chans, orders, T, b=_FAR_BLOCK, tol=_FAR_TOL):
             k = _FAR_SELECT_ROWS // 3
             rows = np.unique(np.concatenate([rows[:k], np.rint(np.geomspace(k, J - 1, 2 * k)).astype(int)]))
         R, perm = linalg.qr(np.exp(-np.outer(rows, s)) * scale, mode="r", pivoting=True)
-        d = np.abs(np.diag(R))
-        sel = perm[: int(np.sum(d > _FAR_SELECT_TOL * d[0]))]
+    d = np.abs(np.diag(R))
+    for cut in _FAR_SELECT_TOLS:  # the smaller basis first; a larger one if it fails the check
+        far = _far_basis(chans, s, scale, perm[: int(np.sum(d > cut * d[0]))], J, b, tol)
+        if far is not None:
+            return far
+    return None
+
+
+def _far_basis(chans, s, scale, sel, J, b, tol):
+    # the far field on the exponentials s[sel] (see _FarField), or None if its kernel fails the check
+    j0 = b + 1
+    T = J + j0
+    with np.errstate(under="ignore"):
         Q = linalg.qr(np.exp(-np.outer(np.arange(J), s[sel])) * scale[sel], mode="economic")[0]
     Phi = np.linalg.lstsq(Q[:-1], Q[1:], rcond=None)[0]
     Phib = np.linalg.matrix_power(Phi, b)

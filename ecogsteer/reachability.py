@@ -192,8 +192,9 @@ def min_energy_input(loop: MemoryLoop, x0, xd, horizon: int, memory=None,
     not reachable and the result is the least-squares compromise of minimum
     norm (``reachable`` is False).  Steps of iterative refinement with ``C_T``
     applied blockwise (``refine``; at least two on the Cholesky route when
-    ``κ(W_T) > 1e4``) polish
-    the terminal residual to rounding level.
+    ``κ(W_T) > 1e4``) polish the terminal residual to rounding level; they
+    stop early once the residual is at the rounding level of ``C_T ũ`` itself
+    (``ε ‖C_T‖ ‖ũ‖``), where another step cannot improve it.
 
     Parameters
     ----------
@@ -247,10 +248,16 @@ def min_energy_input(loop: MemoryLoop, x0, xd, horizon: int, memory=None,
             return Ct.T @ v.ravel()
 
     v = solve(b)
+    res = b - apply_C(v)
+    # below this the computed residual is rounding in C_T ũ itself: refining cannot improve it
+    floor = np.finfo(float).eps * (S[0] if S.size else 0.0)
     for _ in range(steps):
-        v = v + solve(b - apply_C(v))
+        if np.linalg.norm(res) <= floor * np.linalg.norm(v):
+            break
+        v = v + solve(res)
+        res = b - apply_C(v)
     u_tilde = np.ascontiguousarray(v)
-    residual = float(np.linalg.norm(b - _apply_C(H, u_tilde)))
+    residual = float(np.linalg.norm(res))
     W.setflags(write=False)
     cond = float((S[0] / S[-1]) ** 2) if S.size and S[-1] > 0 else float("inf")
     return MinEnergyResult(u_tilde=u_tilde, free_response=free, gramian=W, rank=r,

@@ -192,10 +192,35 @@ def test_far_field_declines_where_it_does_not_apply(monkeypatch):
         assert (far is not None) == ok
     assert model._far_field(model._lag_channels(full, T, T), model._loop_orders(full), 40, 16) is None  # short
     # a basis too small to meet the check is refused, and the engine falls back to divide and conquer
-    monkeypatch.setattr(model, "_FAR_SELECT_TOL", 1e-4)
+    monkeypatch.setattr(model, "_FAR_SELECT_TOLS", (1e-4,))
     assert model._far_field(model._lag_channels(full, T, T), model._loop_orders(full), T, 16) is None
     F = rng.normal(size=(T, n))
     assert relerr(propagate(full, np.zeros(n), F, method="fft"), brute_propagate(full, np.zeros(n), F)) <= 1e-11
+
+
+def test_long_propagation_of_small_products_runs_on_one_blas_thread(monkeypatch):
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    def blas_threads():
+        return max(i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas")
+
+    seen = []
+    fast = model._propagate_fast
+
+    def spy(*args, **kwargs):
+        seen.append(blas_threads())
+        return fast(*args, **kwargs)
+
+    monkeypatch.setattr(model, "_propagate_fast", spy)
+    rng = np.random.default_rng(71)
+    n, m, T = 16, 70, 1000  # T·n·m above the switch, n²·m far below the threaded size
+    loop = DTLFON(rng.uniform(0.2, 0.8, n), -0.5 * np.eye(n)).loop()
+    with threadpool_limits(2):
+        before = blas_threads()
+        propagate(loop, rng.normal(size=(n, m)), horizon=T, method="fft")
+        assert seen == [1] and blas_threads() == before  # limited for the call, restored after
+        propagate(loop, rng.normal(size=(n, 2)), horizon=50, method="fft")  # short: left alone
+        assert seen[-1] == before
 
 
 def test_fast_path_reports_divergence():

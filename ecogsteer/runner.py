@@ -356,6 +356,9 @@ def run_pipeline(p: Pipeline | str | os.PathLike, out, *, rerun: str | None = No
                 log.info("steer %s: %s (final error %.3g)", name, result.summary["status"],
                          result.summary["final_error"])
 
+        solved = [it["name"] for it in steering_items]
+        if bp is not None and solved != steer_names:  # cohorts: one tab per <recording>_<name>
+            rrv.send_blueprint(rec_stream, rrv.default_blueprint(channels0, solved))
         models_for_report = _models_section(p, selected, recordings, truth)
         with stage("figures"):
             extra_figs.update(_paper_figures(p, topo, rec_stream))

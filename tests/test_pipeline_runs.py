@@ -127,6 +127,28 @@ def test_dask_local_cluster_equals_serial(tmp_path):
     assert_same(a, b)
 
 
+def test_cohort_rerun_layout_has_a_tab_per_recording_problem(tmp_path):
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
+    f = cohort_toml(tmp_path)
+    f.write_text(f.read_text().replace("rerun = 'off'", "rerun = 'save'"))
+    run_pipeline(f, tmp_path / "out", progress=False, use_cache=False)
+    reader = RrdReader(str(tmp_path / "out" / "recording.rrd"))
+    layouts = []
+    for entry in reader.blueprints():
+        names = set()
+        for c in reader.store(store=entry).stream().to_chunks():
+            t = pa.Table.from_batches([c.to_record_batch()])
+            for col in t.column_names:
+                if col.endswith(":display_name"):
+                    names |= {v for row in t.column(col).to_pylist() if row for v in row}
+        layouts.append(names)
+    tabs = {"steering: sub0_pre_to_ictal", "steering: sub1_pre_to_ictal"}
+    final = [names for names in layouts if tabs <= names]  # the layout sent once the problems were named
+    assert len(final) == 1 and "steering: pre_to_ictal" not in final[0] and "Recording & model" in final[0]
+
+
 def test_killed_and_restarted_cohort_run_gives_identical_outputs(tmp_path):
     f = cohort_toml(tmp_path)
     run_pipeline(f, tmp_path / "ref", progress=False, use_cache=False)

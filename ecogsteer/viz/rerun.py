@@ -65,6 +65,7 @@ __all__ = [
     "close_stream",
     "recording_stream",
     "default_blueprint",
+    "send_blueprint",
     "log_signals",
     "log_estimates",
     "log_stability",
@@ -326,6 +327,18 @@ def default_blueprint(channels, steering_names=(), *, raw_window: float = 10.0,
         rrb.TimePanel(timeline=timeline),
         collapse_panels=False,
     )
+
+
+def send_blueprint(rec, blueprint: rrb.Blueprint) -> None:
+    """Make ``blueprint`` the active and default layout of an open stream (no-op for ``None``).
+
+    For a layout that depends on results, e.g. the steering tabs of a cohort,
+    whose problems are named only once the models are selected; a saved
+    ``.rrd`` keeps both layouts and the viewer opens on this one.
+    """
+    if rec is None:
+        return
+    rec.send_blueprint(blueprint, make_active=True, make_default=True)
 
 
 # --------------------------------------------------------------------------- helpers

@@ -262,6 +262,12 @@ class ChannelStats:
         """Statistics of one chunk ``x`` of shape (samples, channels)."""
         a = as_samples_channels(x, finite=False)
         ok = np.isfinite(a)
+        if ok.all():  # the usual case: plain column reductions, no masked copies
+            n, c = a.shape
+            mean = a.mean(axis=0)
+            d = a - mean
+            return cls(np.full(c, n), mean, np.einsum("ij,ij->j", d, d), a.min(axis=0), a.max(axis=0),
+                       np.zeros(c, int))
         count = ok.sum(axis=0)
         z = np.where(ok, a, 0.0)
         with np.errstate(invalid="ignore", divide="ignore"):

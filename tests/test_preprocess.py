@@ -112,6 +112,8 @@ def test_detect_bad_channels_synthetic():
 def test_channel_stats_chunked_equal_numpy():
     x, names = _synthetic_bads(1)
     chunks = [x[:1234], x[1234:1235], x[1235:4000], x[4000:]]
+    finite_chunk = [bool(np.isfinite(c).all()) for c in chunks]
+    assert any(finite_chunk) and not all(finite_chunk)  # both the plain and the masked reductions run
     s = ChannelStats.from_array(chunks[0])
     for c in chunks[1:]:
         s = s.merge(ChannelStats.from_array(c))

@@ -641,8 +641,9 @@ class _FarField:
     all orders.  The integral is discretised by the trapezoidal rule in
     ``log s``; the columns ``e^{−s (j − j0)}``, ``j0 = b + 1``, weighted by the
     largest coefficient any of the loop's orders gives them, are thinned by a
-    column-pivoted QR to ``q`` nodes (about 30–50; a smaller cut first, a larger one if the check fails) and orthonormalised to
-    ``Q`` (``J × q``, ``J`` far lags).  The span of exponentials is invariant
+    column-pivoted QR to ``q`` nodes (about 30–50; a smaller cut first, a
+    larger one if the check fails) and orthonormalised to ``Q`` (``J × q``,
+    ``J`` far lags).  The span of exponentials is invariant
     under a shift of the lag, ``Q[e + 1] = Q[e] Φ`` (Φ from least squares on
     the well-conditioned ``Q``), so with each row's coefficients
     ``a_i = Qᵀ w_i``,
@@ -750,6 +751,8 @@ def _propagate_fast(loop, X, F, n_lags, leaf=None, merge="auto", block=None):
     """
     T = X.shape[0] - 1
     n, m = loop.n, X.shape[2]
+    if not X.flags.c_contiguous:  # the in-place BLAS updates below write through views of X
+        raise ValueError("the state array must be C-contiguous")
     A0 = loop.A - loop.kernels(1)[0]  # Ã_0 = A − M_0 takes lag 0
     chans = _lag_channels(loop, n_lags, T)
     # The diagonal channel is subtracted from the future states themselves (X[k+1]

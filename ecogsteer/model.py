@@ -240,8 +240,9 @@ def propagate(loop: MemoryLoop, x0, forcing=None, horizon: int | None = None,
         the memory term in which every block product is done by FFT or by BLAS
         (explicit Toeplitz blocks near the diagonal and, for states with many
         columns, interpolated far-lag blocks checked to 1e-14 against the
-        exact weights), whichever is cheaper for its size; with full memory
-        and ``T >= 256``, the lags beyond 32 steps come from a recursion on a
+        exact weights), whichever is cheaper for its size; with full memory,
+        ``T >= 256`` and a wide state (``n·m >= 256``, or ``>= 64`` when
+        ``T >= 4000``), the lags beyond 32 steps come from a recursion on a
         shift-invariant basis of the kernels, checked to 1e-13 of the far
         weights (:class:`_FarField`), so the cost grows like ``T``.
         ``"direct"``: the plain ``O(T²)`` loop (reference).
@@ -625,9 +626,12 @@ class _BlockProducts:
 # The far field (lags beyond one block) through a shift-invariant basis (see _FarField).
 _FAR_BLOCK = 32            # block length b; lags >= b + 1 are the far field
 _FAR_MIN_HORIZON = 256     # shorter horizons: divide and conquer only
+# where the far field pays for its basis (~10 ms at T = 1000, ~80 ms at T = 20,000): states of
+# n·m >= 256 entries, or >= 64 entries on horizons of 4000 steps or more (measured both ways)
+_FAR_MIN_WIDTH, _FAR_MIN_WIDTH_LONG, _FAR_LONG = 256, 64, 4000
 _FAR_TOL = 1e-13           # largest kernel error, relative to each row's largest far weight
 _FAR_QUAD_STEP = 0.2       # trapezoidal step in log s of the integral representation
-_FAR_SELECT_TOLS = (1e-14, 1e-16)  # pivoted-QR cuts of the scaled exponential columns, tried in turn
+_FAR_SELECT_TOL = 1e-16    # pivoted-QR cut of the scaled exponential columns
 _FAR_SELECT_ROWS = 600     # lags used to select them: the first ones and a geometric grid
 
 
@@ -641,9 +645,8 @@ class _FarField:
     all orders.  The integral is discretised by the trapezoidal rule in
     ``log s``; the columns ``e^{−s (j − j0)}``, ``j0 = b + 1``, weighted by the
     largest coefficient any of the loop's orders gives them, are thinned by a
-    column-pivoted QR to ``q`` nodes (about 30–50; a smaller cut first, a
-    larger one if the check fails) and orthonormalised to ``Q`` (``J × q``,
-    ``J`` far lags).  The span of exponentials is invariant
+    column-pivoted QR to ``q`` nodes (about 30–50) and orthonormalised to
+    ``Q`` (``J × q``, ``J`` far lags).  The span of exponentials is invariant
     under a shift of the lag, ``Q[e + 1] = Q[e] Φ`` (Φ from least squares on
     the well-conditioned ``Q``), so with each row's coefficients
     ``a_i = Qᵀ w_i``,
@@ -695,11 +698,7 @@ def _far_field(chans, orders, T, b=_FAR_BLOCK, tol=_FAR_TOL):
             rows = np.unique(np.concatenate([rows[:k], np.rint(np.geomspace(k, J - 1, 2 * k)).astype(int)]))
         R, perm = linalg.qr(np.exp(-np.outer(rows, s)) * scale, mode="r", pivoting=True)
     d = np.abs(np.diag(R))
-    for cut in _FAR_SELECT_TOLS:  # the smaller basis first; a larger one if it fails the check
-        far = _far_basis(chans, s, scale, perm[: int(np.sum(d > cut * d[0]))], J, b, tol)
-        if far is not None:
-            return far
-    return None
+    return _far_basis(chans, s, scale, perm[: int(np.sum(d > _FAR_SELECT_TOL * d[0]))], J, b, tol)
 
 
 def _far_basis(chans, s, scale, sel, J, b, tol):
@@ -708,14 +707,18 @@ def _far_basis(chans, s, scale, sel, J, b, tol):
     T = J + j0
     with np.errstate(under="ignore"):
         Q = linalg.qr(np.exp(-np.outer(np.arange(J), s[sel])) * scale[sel], mode="economic")[0]
-    Phi = np.linalg.lstsq(Q[:-1], Q[1:], rcond=None)[0]
+    # least squares Q[:-1] Φ = Q[1:]; Q[:-1] is Q without its last row, so its Gram is I − Q[-1]ᵀQ[-1]
+    Phi = np.linalg.solve(np.eye(Q.shape[1]) - np.outer(Q[-1], Q[-1]), Q[:-1].T @ Q[1:])
     Phib = np.linalg.matrix_power(Phi, b)
     q = Q.shape[1]
-    # the rows the recursion effectively uses: Reff[e' + βb] = Q[e'] (Φ^b)^β
+    # the rows the recursion effectively uses: Reff[e' + βb] = Q[e'] (Φ^b)^β, by doubling
     Reff = np.empty((J, q))
     Reff[:b] = Q[:b]
-    for e in range(b, J, b):
-        Reff[e : e + b] = Reff[e - b : min(J, e + b) - b] @ Phib
+    done, power = b, Phib
+    while done < J:
+        k = min(done, J - done)
+        Reff[done : done + k] = Reff[:k] @ power  # offsets done … done+k−1 = e + (done/b) b
+        done, power = done + k, power @ power
     P = []
     for _, w, _ in chans:
         wf = w[j0:T]                          # (J, n)
@@ -746,8 +749,12 @@ def _propagate_fast(loop, X, F, n_lags, leaf=None, merge="auto", block=None):
     ``b = 32`` steps: the lags beyond one block come from the recursion of
     :class:`_FarField` (checked to 1e-13 of the far weights), the previous
     block is one exact block product, and each block itself is solved by the
-    divide and conquer.  ``leaf``, ``merge`` (``"fft"`` or ``"blas"`` to force
-    one kind of block product) and ``block`` (``0``: no far field) are for tests.
+    divide and conquer.  It is used where it pays for its basis: states of at
+    least 256 entries (``n·m``), or 64 on horizons of 4000 steps or more;
+    narrower states keep the divide and conquer, whose FFT merges are cheap
+    for them.  ``leaf``, ``merge`` (``"fft"`` or ``"blas"`` to force one kind
+    of block product) and ``block`` (``0``: no far field; a length: the far
+    field with that block wherever it applies) are for tests.
     """
     T = X.shape[0] - 1
     n, m = loop.n, X.shape[2]
@@ -793,9 +800,13 @@ def _propagate_fast(loop, X, F, n_lags, leaf=None, merge="auto", block=None):
             products.add(X, acc, s0, mid, out_hi)
         solve(mid, hi)
 
-    b = _FAR_BLOCK if block is None else block
+    if block is None:  # automatic: where it pays (see _FAR_MIN_WIDTH)
+        wide = n * m >= _FAR_MIN_WIDTH or (n * m >= _FAR_MIN_WIDTH_LONG and T >= _FAR_LONG)
+        b = _FAR_BLOCK if wide and T >= _FAR_MIN_HORIZON else 0
+    else:
+        b = block
     far = None
-    if b and n_lags >= T and T >= max(_FAR_MIN_HORIZON, 4 * b):
+    if b and n_lags >= T and T >= 4 * b:
         far = _far_field(chans, _loop_orders(loop), T, b)
     if far is None:
         solve(0, T)

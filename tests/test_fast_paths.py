@@ -192,7 +192,7 @@ def test_far_field_declines_where_it_does_not_apply(monkeypatch):
         assert (far is not None) == ok
     assert model._far_field(model._lag_channels(full, T, T), model._loop_orders(full), 40, 16) is None  # short
     # a basis too small to meet the check is refused, and the engine falls back to divide and conquer
-    monkeypatch.setattr(model, "_FAR_SELECT_TOLS", (1e-4,))
+    monkeypatch.setattr(model, "_FAR_SELECT_TOL", 1e-4)
     assert model._far_field(model._lag_channels(full, T, T), model._loop_orders(full), T, 16) is None
     F = rng.normal(size=(T, n))
     assert relerr(propagate(full, np.zeros(n), F, method="fft"), brute_propagate(full, np.zeros(n), F)) <= 1e-11

@@ -170,14 +170,19 @@ def test_far_field_recursion_matches_brute_force(block):
     assert relerr(X, ref) <= 1e-11
 
 
-def test_far_field_on_a_wide_state_and_a_long_horizon_matches_direct():
+def test_far_field_on_a_wide_state_and_a_long_horizon_matches_direct(monkeypatch):
     rng = np.random.default_rng(69)
-    n, m, T = 8, 40, 1500  # n·m >= 256 with the default block of 32
+    n, m, T = 8, 40, 1500  # n·m >= 256: the automatic choice takes the far field
     loop = DTLFON(rng.uniform(0.1, 2.4, n), -0.6 * np.eye(n) + 0.05 * rng.normal(size=(n, n))).loop()
     X0 = rng.normal(size=(n, m))
-    assert model._far_field(model._lag_channels(loop, T, T), model._loop_orders(loop), T) is not None
+    built = []
+    far_field = model._far_field
+    monkeypatch.setattr(model, "_far_field", lambda *a: built.append(far_field(*a)) or built[-1])
     d = propagate(loop, X0, horizon=T, method="direct")
     assert relerr(propagate(loop, X0, horizon=T, method="fft"), d) <= 1e-12
+    assert len(built) == 1 and built[0] is not None
+    propagate(loop, X0[:, :2], horizon=T, method="fft")  # n·m = 16: divide and conquer only
+    assert len(built) == 1
 
 
 def test_far_field_declines_where_it_does_not_apply(monkeypatch):

@@ -663,9 +663,9 @@ class _FarField:
     used (:func:`_far_field` returns ``None``).
     """
 
-    def __init__(self, block, W, P):
+    def __init__(self, W, P):
         # W = [G | (Φ^b)ᵀ] moves Y on: Y ← W [x[block]; Y];  P[c] (n, b, q): P_t of each row
-        self.block, self.W, self.P = block, W, P
+        self.W, self.P = W, P
         self.q = W.shape[0]
 
 
@@ -733,7 +733,7 @@ def _far_basis(chans, s, scale, sel, J, b, tol):
             if not np.all(err <= tol * big):
                 return None
         P.append(np.ascontiguousarray(Pt.transpose(2, 0, 1)))  # (n, b, q)
-    return _FarField(b, np.ascontiguousarray(np.hstack([Q[:b][::-1].T, Phib.T])), P)
+    return _FarField(np.ascontiguousarray(np.hstack([Q[:b][::-1].T, Phib.T])), P)
 
 
 def _propagate_fast(loop, X, F, n_lags, leaf=None, merge="auto", block=None):

@@ -70,9 +70,15 @@ def as_sfreq(sfreq, *, key: str = "sfreq", error=ModelError, optional: bool = Fa
 
 
 def frozen(a, dtype=float) -> np.ndarray | None:
-    """A read-only copy of ``a`` as an array of ``dtype`` (``None`` stays None; ``dtype=None`` keeps the type)."""
+    """A read-only copy of ``a`` as an array of ``dtype`` (``None`` stays None; ``dtype=None`` keeps the type).
+
+    A read-only memory map of that dtype is kept as it is, not copied: the
+    arrays of a recording longer than memory stay on disk.
+    """
     if a is None:
         return None
+    if isinstance(a, np.memmap) and not a.flags.writeable and (dtype is None or a.dtype == np.dtype(dtype)):
+        return a
     a = np.array(a, dtype=dtype)
     a.setflags(write=False)
     return a

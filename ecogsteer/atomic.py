@@ -94,8 +94,16 @@ def _atomic_write(path, write) -> Path:
     return path
 
 
-def atomic_write_text(path, text: str) -> Path:
-    return atomic_write_bytes(path, text.encode("utf-8"))
+def atomic_write_text(path, text) -> Path:
+    """Write ``text`` (a string, or an iterable of strings written one after the other) atomically, UTF-8."""
+    if isinstance(text, str):
+        return atomic_write_bytes(path, text.encode("utf-8"))
+
+    def write(fh):
+        for part in text:
+            fh.write(part.encode("utf-8"))
+
+    return _atomic_write(path, write)
 
 
 def to_jsonable(obj):
@@ -128,7 +136,46 @@ def atomic_savez(path, **arrays) -> Path:
         if np.asarray(v).dtype == object:
             raise TypeError(f"array {k!r} has dtype object; refusing to pickle")
     # straight into the temporary file: no in-memory copy of the archive (1 GB for an hour of 128 channels)
-    return _atomic_write(path, lambda fh: np.savez(fh, **arrays))
+    return _atomic_write(path, lambda fh: _savez(fh, arrays))
+
+
+def _npy_file(a) -> str | None:
+    """The ``.npy`` file ``a`` maps as a whole (as :func:`numpy.load` with ``mmap_mode`` opens it), else None."""
+    import mmap
+
+    if not (isinstance(a, np.memmap) and isinstance(a.base, mmap.mmap) and a.filename and a.flags.c_contiguous):
+        return None
+    try:
+        with open(a.filename, "rb") as fh:
+            read = {(1, 0): np.lib.format.read_array_header_1_0,
+                    (2, 0): np.lib.format.read_array_header_2_0}.get(np.lib.format.read_magic(fh))
+            if read is None:
+                return None
+            shape, fortran, dtype = read(fh)
+            offset = fh.tell()
+    except (OSError, ValueError):
+        return None
+    return a.filename if (shape == a.shape and not fortran and dtype == a.dtype and offset == a.offset) else None
+
+
+def _savez(fh, arrays: dict) -> None:
+    """:func:`numpy.savez` (the same archive), copying an on-disk array's ``.npy`` file instead of reading it.
+
+    The arrays of a recording longer than memory are memory maps of whole
+    ``.npy`` files (``numpy.load(..., mmap_mode="r")``): their bytes go into
+    the archive file to file, so that none of them is paged into this process.
+    """
+    import zipfile
+
+    with zipfile.ZipFile(fh, mode="w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
+        for key, val in arrays.items():
+            with zf.open(f"{key}.npy", "w", force_zip64=True) as member:
+                src = _npy_file(val)
+                if src is None:
+                    np.lib.format.write_array(member, np.asanyarray(val), allow_pickle=False)
+                    continue
+                with open(src, "rb") as f_in:
+                    shutil.copyfileobj(f_in, member, 8 << 20)
 
 
 # --------------------------------------------------------------------------- output-folder lock

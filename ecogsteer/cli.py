@@ -124,28 +124,37 @@ def _cmd_estimate(args) -> int:
         raise SelectionError(f"--export-problem needs a seizure onset, but {Path(args.recording).name} has "
                              "none (no annotation or BIDS event): pass --onset SECONDS")
     pre, ictal = _point_or_range(args.pre, "--pre"), _point_or_range(args.ictal, "--ictal")
-    result = _estimate(args, recording, args.memory)
-    if args.export_problem:  # select before writing: a selection error leaves nothing behind
-        import warnings
+    import tempfile
 
-        from .estimation.selection import export_problem, select_models
+    from .io.bids import remove_tree
 
-        pre_m, ictal_m = select_models(result, pre=pre, ictal=ictal)
     with output_lock(args.out, "ecogsteer estimate") as out, ResultSet(out, "estimate") as rs:
-        if args.layout == "bids":
-            import tempfile
+        # the windows' results go to disk as they are fitted (hidden: not part of the set), so that a
+        # recording longer than memory is estimated in bounded memory; an error leaves nothing behind
+        spill = Path(tempfile.mkdtemp(prefix=".windows-", dir=rs.staging))
+        try:
+            result = _estimate(args, recording, args.memory, spill_dir=spill)
+            if args.export_problem:  # select before writing
+                import warnings
 
-            from .io.bids import bids_entities, remove_tree, write_estimate_derivatives
+                from .estimation.selection import export_problem, select_models
 
-            ent = bids_entities(args.recording, subject=args.subject, session=args.session)
-            flat = Path(tempfile.mkdtemp(prefix=".flat-", dir=rs.staging))  # hidden: not part of the set
-            try:
-                staged = write_estimate_derivatives(rs.staging, ent, write_estimates(flat, result))
-            finally:
-                remove_tree(flat)
-            staged = {"estimates": staged["estimates"]}
-        else:
-            staged = write_estimates(rs.staging, result)
+                pre_m, ictal_m = select_models(result, pre=pre, ictal=ictal)
+            if args.layout == "bids":
+                from .io.bids import bids_entities, write_estimate_derivatives
+
+                ent = bids_entities(args.recording, subject=args.subject, session=args.session)
+                flat = Path(tempfile.mkdtemp(prefix=".flat-", dir=rs.staging))  # hidden: not part of the set
+                try:
+                    staged = write_estimate_derivatives(rs.staging, ent, write_estimates(flat, result))
+                finally:
+                    remove_tree(flat)
+                staged = {"estimates": staged["estimates"]}
+            else:
+                staged = write_estimates(rs.staging, result)
+            summary = _estimate_summary(args, result)
+        finally:
+            remove_tree(spill)
     files = {k: Path(args.out) / v.relative_to(rs.staging) for k, v in staged.items()}
     if args.export_problem:
         with warnings.catch_warnings():
@@ -156,20 +165,24 @@ def _cmd_estimate(args) -> int:
              f"states in µV): {path}")
         for w in pre_m.warnings + ictal_m.warnings:
             print(f"warning: {w}", file=sys.stderr)
-    a = result.alpha
-    q = result.flagged
-    _say(f"{Path(args.recording).name}: {result.n_windows} windows x {a.shape[1]} channels, "
-          f"alpha {a.min():.3f} … {a.max():.3f}, median R² {float(np.median(result.r2_overall)):.3f}; "
-          f"flagged channel-windows: {int(q.sum())} of {q.size} "
-          f"({int(result.flag('ambiguous').sum())} with a two-valued alpha); "
-          f"bad channels: {', '.join(result.bad_channels) or 'none'}"
-          + (f"; kept despite detection: {', '.join(result.kept_channels)}" if result.kept_channels else "")
-          + (f"; onset zone: {', '.join(result.soz_channels)}" if result.soz_channels else "")
-          + f" -> {files['estimates']}")
+    _say(summary + f" -> {files['estimates']}")
     return 0
 
 
-def _estimate(args, recording, memory_text, memory_flag: str = "--memory"):
+def _estimate_summary(args, result) -> str:
+    """The line ``ecogsteer estimate`` prints (without the output path)."""
+    a = result.alpha
+    q = result.flagged
+    return (f"{Path(args.recording).name}: {result.n_windows} windows x {a.shape[1]} channels, "
+            f"alpha {a.min():.3f} … {a.max():.3f}, median R² {float(np.median(result.r2_overall)):.3f}; "
+            f"flagged channel-windows: {int(q.sum())} of {q.size} "
+            f"({int(result.flag('ambiguous').sum())} with a two-valued alpha); "
+            f"bad channels: {', '.join(result.bad_channels) or 'none'}"
+            + (f"; kept despite detection: {', '.join(result.kept_channels)}" if result.kept_channels else "")
+            + (f"; onset zone: {', '.join(result.soz_channels)}" if result.soz_channels else ""))
+
+
+def _estimate(args, recording, memory_text, memory_flag: str = "--memory", spill_dir=None):
     """``estimate_recording`` with the options of ``_add_estimate_arguments`` (``recording``: a path or opened)."""
     from .estimation.profile import DEFAULT_ALPHA_MAX
     from .estimation.window import DEFAULT_LAM_SCALE
@@ -190,7 +203,7 @@ def _estimate(args, recording, memory_text, memory_flag: str = "--memory"):
         unknown_inputs=args.unknown_inputs, lam=args.lam,
         lam_scale=DEFAULT_LAM_SCALE if args.lam_scale is None else args.lam_scale,
         soz=None if opened else args.soz, ci=not args.no_ci, progress=not args.no_progress, parallel="auto",
-        workers=_default_workers() if args.workers is None else _positive_workers(args.workers))
+        workers=_default_workers() if args.workers is None else _positive_workers(args.workers), spill_dir=spill_dir)
 
 
 def _cmd_control(args) -> int:

@@ -20,6 +20,7 @@ import io
 import json
 import logging
 import os
+import shutil
 import stat
 from pathlib import Path
 
@@ -166,6 +167,80 @@ def stack_chunks(parts: list[dict], consume: bool = False) -> dict:
     return out
 
 
+def new_npy(path, shape, dtype) -> int:
+    """Create the ``.npy`` file ``path`` for an array of ``shape`` and ``dtype``, its data not yet written.
+
+    The file has its final size (a sparse file: no blocks are written);
+    returns the offset of the data.  Fill it with ``seek`` and ``write``.
+    """
+    dtype = np.dtype(dtype)
+    with open(path, "wb") as fh:
+        np.lib.format.write_array_header_1_0(fh, {"descr": np.lib.format.dtype_to_descr(dtype),
+                                                  "fortran_order": False, "shape": tuple(int(s) for s in shape)})
+        offset = fh.tell()
+        fh.truncate(offset + int(np.prod(shape, dtype=np.int64)) * dtype.itemsize)
+    return offset
+
+
+class _Spill:
+    """Chunk results kept on disk instead of in memory: one ``.npy`` file per field, in window order.
+
+    A field indexed by window (every field but :data:`_SPARSE`) gets its file
+    when the first chunk arrives (its header then knows the shape
+    ``(W, …)``), and every chunk's rows are written at their offset as the
+    chunk finishes, in any order.  The sparse fields (rows of ``A`` at the
+    other modes, as many as ambiguous channel-windows) are kept per chunk and
+    concatenated in chunk order by :meth:`finish`.  Memory: one chunk.
+    """
+
+    def __init__(self, folder, chunks):
+        self.folder = Path(folder)
+        (self.folder / "sparse").mkdir(parents=True, exist_ok=True)
+        self.chunks, self.W = chunks, chunks[-1][1] if chunks else 0
+        self.files: dict = {}  # field -> (path, data offset, row shape, dtype)
+        self.sparse: dict = {}  # chunk -> {field: (shape, dtype)}
+
+    def add(self, c: int, res: dict) -> None:
+        i0, i1 = self.chunks[c]
+        if not self.files:
+            for k, v in res.items():
+                if k not in _SPARSE:
+                    self.files[k] = self._create(k, (self.W, *np.shape(v)[1:]), np.asarray(v).dtype)
+        if set(res) - set(_SPARSE) != set(self.files):
+            raise RuntimeError(f"chunk {i0}-{i1} has fields {sorted(res)}, the first had {sorted(self.files)}")
+        for k, (path, offset, row, dtype) in self.files.items():
+            v = np.ascontiguousarray(res[k], dtype=dtype)
+            if v.shape != (i1 - i0, *row):
+                raise RuntimeError(f"chunk {i0}-{i1}: {k} has shape {v.shape}, expected {(i1 - i0, *row)}")
+            with open(path, "r+b") as fh:
+                fh.seek(offset + i0 * v[:1].nbytes)
+                fh.write(v.tobytes())
+        np.savez(self.folder / "sparse" / f"{c:06d}.npz", **{k: res[k] for k in _SPARSE})
+        self.sparse[c] = {k: (np.shape(res[k]), np.asarray(res[k]).dtype) for k in _SPARSE}
+
+    def _create(self, key, shape, dtype):
+        path = self.folder / f"{key}.npy"
+        return path, new_npy(path, shape, dtype), tuple(shape[1:]), dtype
+
+    def finish(self) -> dict:
+        """The fields as read-only memory maps (:func:`numpy.load` ``mmap_mode="r"``) of their files."""
+        if len(self.sparse) != len(self.chunks):
+            raise RuntimeError(f"{len(self.chunks) - len(self.sparse)} chunks never arrived")
+        out = {k: np.load(path, mmap_mode="r") for k, (path, *_) in self.files.items()}
+        for k in _SPARSE:
+            meta = [self.sparse[c][k] for c in range(len(self.chunks))]
+            shape, dtype = (sum(m[0][0] for m in meta), *meta[0][0][1:]), meta[0][1]
+            path, offset, *_ = self._create(k, shape, dtype)
+            with open(path, "r+b") as fh:
+                fh.seek(offset)
+                for c in range(len(self.chunks)):
+                    with np.load(self.folder / "sparse" / f"{c:06d}.npz") as z:
+                        fh.write(np.ascontiguousarray(z[k], dtype=dtype).tobytes())
+            out[k] = np.load(path, mmap_mode="r")
+        shutil.rmtree(self.folder / "sparse", ignore_errors=True)
+        return out
+
+
 def _file_identity(path) -> dict:
     p = Path(path).resolve()
     st = p.stat() if p.is_file() else None
@@ -290,7 +365,7 @@ AUTO_DASK_WINDOWS = 256
 
 def estimate_windows(recording, job: WindowJob, *, cache_dir=None, chunk_windows: int = 32,
                      parallel: str = "serial", scheduler: str | None = None, workers: int = 2,
-                     progress: bool = True, desc: str = "windows") -> dict:
+                     progress: bool = True, desc: str = "windows", spill_dir=None) -> dict:
     """Fit every window of ``job`` and return the stacked arrays (see :func:`fit_chunk`).
 
     Parameters
@@ -307,6 +382,12 @@ def estimate_windows(recording, job: WindowJob, *, cache_dir=None, chunk_windows
     scheduler : str, optional
         Address of an existing Dask scheduler; otherwise a ``LocalCluster`` of
         ``workers`` single-threaded processes is started for this call.
+    spill_dir : path-like, optional
+        Keep the results on disk in this folder (created) instead of in
+        memory, each chunk written as it finishes (:class:`_Spill`): the
+        arrays returned are then read-only memory maps of files there, valid
+        while the folder exists.  Memory stays that of a few chunks, however
+        long the recording.
     """
     import sys
 
@@ -320,6 +401,7 @@ def estimate_windows(recording, job: WindowJob, *, cache_dir=None, chunk_windows
         check_memory(window_memory(K, recording.n_channels),
                      f"{recording.name}: fitting windows of {K} samples × {recording.n_channels} channels")
     chunks = job.chunks(int(chunk_windows))
+    spill = None if spill_dir is None or not chunks else _Spill(spill_dir, chunks)
     parts: list = [None] * len(chunks)
     paths = [None] * len(chunks)
     keys = [None] * len(chunks)
@@ -330,6 +412,9 @@ def estimate_windows(recording, job: WindowJob, *, cache_dir=None, chunk_windows
             keys[c] = _chunk_key(recording, job, i0, i1)
             paths[c] = cache_dir / f"{keys[c]}.npz"
             parts[c], why = _load_chunk(paths[c], keys[c], i1 - i0, recording.n_channels)
+            if spill is not None and parts[c] is not None:
+                spill.add(c, parts[c])
+                parts[c] = True
             if why is not None:
                 rejected[why] = rejected.get(why, 0) + 1
     if rejected:
@@ -344,9 +429,12 @@ def estimate_windows(recording, job: WindowJob, *, cache_dir=None, chunk_windows
                initial=sum(chunks[c][1] - chunks[c][0] for c in range(len(chunks)) if parts[c] is not None))
 
     def done(c, res):
-        parts[c] = res
         if paths[c] is not None:
             _save_chunk(paths[c], res, keys[c])
+        if spill is not None:
+            spill.add(c, res)
+            res = True
+        parts[c] = res
         bar.update(chunks[c][1] - chunks[c][0])
 
     if parallel not in ("serial", "dask", "processes", "auto"):
@@ -365,7 +453,7 @@ def estimate_windows(recording, job: WindowJob, *, cache_dir=None, chunk_windows
                 done(c, fit_chunk(recording, job, *chunks[c]))
     finally:
         bar.close()
-    return stack_chunks(parts, consume=True)
+    return spill.finish() if spill is not None else stack_chunks(parts, consume=True)
 
 
 _WORKER_STATE: dict = {}

@@ -276,7 +276,7 @@ def estimate_recording(path_or_recording, *, window: float = 1.0, step: float | 
                        holdout: float = 0.2, soz=None, thresholds: QualityThresholds | None = None,
                        progress: bool = True, parallel: str = "serial",
                        scheduler: str | None = None, workers: int = 2, cache_dir=None,
-                       chunk_windows: int = 32) -> EstimationResult:
+                       chunk_windows: int = 32, spill_dir=None) -> EstimationResult:
     """Fit a DTLFON to every window of a recording.
 
     The windows are planned once (:func:`ecogsteer.io.windows.plan_windows`),
@@ -320,6 +320,13 @@ def estimate_recording(path_or_recording, *, window: float = 1.0, step: float | 
         Show a progress bar (only on a terminal).
     parallel, scheduler, workers, cache_dir, chunk_windows
         See :func:`ecogsteer.pipeline.batch.estimate_windows`.
+    spill_dir : path-like, optional
+        For recordings longer than memory: the per-window results are written
+        to this folder as they are fitted, and the large arrays of the result
+        (``A``, ``A_plus_diag_alpha``, the modes, …) are read-only memory maps
+        of files there, valid while the folder exists;
+        :func:`write_estimates` copies them into ``estimates.npz`` without
+        reading them into memory.  ``ecogsteer estimate`` always does this.
 
     Returns
     -------
@@ -349,7 +356,8 @@ def estimate_recording(path_or_recording, *, window: float = 1.0, step: float | 
                                preprocessing=Preprocessing() if preprocessing is None else preprocessing,
                                fit_kwargs=fit_kwargs, t_min=t_min, t_max=t_max)
     est = estimate_windows(used, job, cache_dir=cache_dir, chunk_windows=chunk_windows, parallel=parallel,
-                           scheduler=scheduler, workers=workers, progress=progress, desc=rec.name)
+                           scheduler=scheduler, workers=workers, progress=progress, desc=rec.name,
+                           spill_dir=spill_dir)
     if memory is None:  # the estimator's default, as fit_window resolves it
         memory = None if estimator == "profile" else WAVELET_MEMORY
     th = QualityThresholds() if thresholds is None else thresholds
@@ -365,18 +373,15 @@ def estimate_recording(path_or_recording, *, window: float = 1.0, step: float | 
                 "ci_level": 0.95 if ci else None, "mode_level": 0.95,
                 "holdout": float(holdout), "quality_thresholds": asdict(th),
                 "branch_rule": "continuity: median of up to 2 unambiguous windows on each side within 10 windows"}
-    return as_estimation_result(est, used, job, settings, thresholds=th, consume=True)
+    return as_estimation_result(est, used, job, settings, thresholds=th, consume=True,
+                                workers=1 if parallel == "serial" else workers)
 
 
-def _resolved_A(est: dict, choice: np.ndarray, copy: bool = True) -> np.ndarray:
-    """``A`` with row ``i`` of window ``w`` at mode ``choice[w, i]`` (from the sparse ``mode_A`` rows).
-
-    ``copy=False`` changes ``est["A"]`` in place (when it is a float array).
-    """
-    A = np.array(est["A"], dtype=float) if copy else np.asarray(est["A"], dtype=float)
+def _mode_rows(est: dict, choice: np.ndarray):
+    """``(w, i, r)``: channel-windows whose chosen mode ``choice[w, i]`` is not the first, and their rows ``r`` of ``mode_A``."""
     w, i = np.nonzero(choice > 0)
     if w.size == 0:
-        return A
+        return w, i, w
     idx = np.asarray(est["mode_index"], int)
     W, n = choice.shape
     M = int(est["alpha_modes"].shape[2])
@@ -386,21 +391,91 @@ def _resolved_A(est: dict, choice: np.ndarray, copy: bool = True) -> np.ndarray:
     pos = np.searchsorted(keys[order], want)
     if np.any(pos >= keys.size) or np.any(keys[order][np.minimum(pos, keys.size - 1)] != want):
         raise RuntimeError("a chosen mode has no row of A (inconsistent estimates)")
-    A[w, i] = np.asarray(est["mode_A"])[order[pos]]
+    return w, i, order[pos]
+
+
+def _resolved_A(est: dict, choice: np.ndarray, copy: bool = True) -> np.ndarray:
+    """``A`` with row ``i`` of window ``w`` at mode ``choice[w, i]`` (from the sparse ``mode_A`` rows).
+
+    ``copy=False`` changes ``est["A"]`` in place (when it is a float array).
+    """
+    A = np.array(est["A"], dtype=float) if copy else np.asarray(est["A"], dtype=float)
+    w, i, r = _mode_rows(est, choice)
+    if w.size:
+        A[w, i] = np.asarray(est["mode_A"])[r]
     return A
 
 
+def _on_disk(a) -> bool:
+    """True for a whole ``.npy`` file opened as a memory map (the arrays of a spilled run)."""
+    import mmap
+
+    return isinstance(a, np.memmap) and isinstance(a.base, mmap.mmap) and a.filename is not None
+
+
+def _npy_rows(a: np.memmap, w0: int, w1: int) -> np.ndarray:
+    """Rows ``w0 … w1−1`` of an on-disk array, read (not mapped: the pages stay out of this process)."""
+    row = a[:1].nbytes if a.shape[0] else 0
+    with open(a.filename, "rb") as fh:
+        fh.seek(a.offset + w0 * row)
+        return np.fromfile(fh, dtype=a.dtype, count=(w1 - w0) * (row // a.dtype.itemsize)).reshape(
+            (w1 - w0, *a.shape[1:]))
+
+
+#: Bytes of ``A`` resolved at a time when the estimates are on disk.
+_DISK_BLOCK = 64 << 20
+
+
+def _resolve_on_disk(est: dict, choice: np.ndarray, alpha: np.ndarray, verdicts):
+    """:func:`_resolved_A` and ``A + diag α`` for estimates on disk, block by block into new files beside them.
+
+    Calls ``verdicts(windows, their A)`` for the windows with a changed row, block by block.  The
+    original ``A`` file is removed; returns the two results as read-only
+    memory maps.
+    """
+    from .batch import new_npy
+
+    A_in = est["A"]
+    W, n = choice.shape
+    folder = Path(A_in.filename).parent
+    files = {name: (folder / f"{name}.npy", new_npy(folder / f"{name}.npy", (W, n, n), np.dtype(float)))
+             for name in ("A_resolved", "A_plus_diag_alpha")}
+    block = max(1, _DISK_BLOCK // max(1, n * n * 8))
+    w_all, i_all, r_all = _mode_rows(est, choice)  # sorted by window
+    with open(files["A_resolved"][0], "r+b") as f_a, open(files["A_plus_diag_alpha"][0], "r+b") as f_p:
+        f_a.seek(files["A_resolved"][1])
+        f_p.seek(files["A_plus_diag_alpha"][1])
+        for w0 in range(0, W, block):
+            w1 = min(W, w0 + block)
+            A_b = _npy_rows(A_in, w0, w1)
+            lo, hi = np.searchsorted(w_all, [w0, w1])
+            if hi > lo:
+                A_b[w_all[lo:hi] - w0, i_all[lo:hi]] = est["mode_A"][r_all[lo:hi]]
+                ws = np.unique(w_all[lo:hi])
+                verdicts(ws, [A_b[w - w0] for w in ws])
+            f_a.write(A_b.tobytes())
+            A_b[:, np.arange(n), np.arange(n)] += alpha[w0:w1]
+            f_p.write(A_b.tobytes())
+    Path(A_in.filename).unlink(missing_ok=True)  # the resolved copy replaces it (the map stays valid)
+    return tuple(np.load(files[k][0], mmap_mode="r") for k in ("A_resolved", "A_plus_diag_alpha"))
+
+
 def as_estimation_result(est: dict, recording: Recording, job, settings: dict,
-                         thresholds: QualityThresholds | None = None, consume: bool = False) -> EstimationResult:
+                         thresholds: QualityThresholds | None = None, consume: bool = False,
+                         workers: int = 1) -> EstimationResult:
     """An :class:`EstimationResult` from the stacked window arrays of :func:`ecogsteer.pipeline.batch.estimate_windows`.
 
     Resolves the ambiguous channel-windows (:func:`~ecogsteer.estimation.window.resolve_branches`),
     refits their rows of ``A`` from the stored mode rows, recomputes the
     window's stability indicators where a row changed, and sets the quality flags.
     ``consume``: ``est`` is not used afterwards, so its ``A`` is resolved in
-    place (one copy of the ``(W, n, n)`` array less).
+    place (one copy of the ``(W, n, n)`` array less).  ``workers``: threads
+    for the stability verdicts of the windows whose rows changed.
     """
+    from concurrent.futures import ThreadPoolExecutor
+
     from .batch import MAX_CHANNELS_PER_WINDOW_STABILITY
+    from ..core._threads import blas_limit
     from ..core.model import stability_long_memory, stability_reed
 
     has_ci = not np.all(np.isnan(est["alpha_ci"]))
@@ -411,16 +486,26 @@ def as_estimation_result(est: dict, recording: Recording, job, settings: dict,
     choice, rule = resolve_branches(modes)
     W, n = choice.shape
     alpha = np.take_along_axis(modes, choice[..., None].astype(int), axis=2)[..., 0]
-    A = _resolved_A(est, choice, copy=not consume)
-    A_plus = A.copy()  # A + diag α, without a (W, n, n) temporary
-    A_plus[:, np.arange(n), np.arange(n)] += alpha
-    changed = np.flatnonzero((choice > 0).any(axis=1))
     reed = np.array(est["reed_radius"], dtype=float)
     lm = np.array(est["long_memory_unstable"], dtype=float)
-    for w in changed:  # the window's verdicts for the chosen modes
-        reed[w] = stability_reed(alpha[w], A[w]).measure
+
+    def verdict(w, A_w):  # the window's stability verdicts for the chosen modes
+        reed[w] = stability_reed(alpha[w], A_w).measure
         if not np.isnan(lm[w]) or (n <= MAX_CHANNELS_PER_WINDOW_STABILITY and np.all(alpha[w] >= 0)):
-            lm[w] = stability_long_memory(alpha[w], A[w]).measure if np.all(alpha[w] >= 0) else np.nan
+            lm[w] = stability_long_memory(alpha[w], A_w).measure if np.all(alpha[w] >= 0) else np.nan
+
+    with ThreadPoolExecutor(max(1, int(workers))) as pool, blas_limit(1):
+        def verdicts(ws, A_ws):  # on `workers` threads: the eigenvalue problems release the GIL
+            list(pool.map(verdict, ws, A_ws))
+
+        if _on_disk(est["A"]):
+            A, A_plus = _resolve_on_disk(est, choice, alpha, verdicts)
+        else:
+            A = _resolved_A(est, choice, copy=not consume)
+            A_plus = A.copy()  # A + diag α, without a (W, n, n) temporary
+            A_plus[:, np.arange(n), np.arange(n)] += alpha
+            changed = np.flatnonzero((choice > 0).any(axis=1))
+            verdicts(changed, [A[w] for w in changed])
     if estimator == "profile":
         at_bound = (alpha <= 0.0) | (alpha >= float(settings.get("alpha_max", DEFAULT_ALPHA_MAX)))
     else:
@@ -478,16 +563,19 @@ def _csv_head(result: EstimationResult) -> tuple[list[str], list[str]]:
 def _csv(result: EstimationResult) -> str:
     """``windows.csv``: the contract's columns first, then per channel the interval, the other mode,
     R² and the flags (empty: clean)."""
+    return "".join(_csv_parts(result))
+
+
+def _csv_parts(result: EstimationResult, block: int = 256):
+    """:func:`_csv` as consecutive pieces of ``block`` windows (for writing without the whole text in memory)."""
     buf = io.StringIO()
     wr = csv.writer(buf, lineterminator="\n")
     extra, head = _csv_head(result)
-    alt = _alt_alpha(result)
     wr.writerow(head)
-    q = result.quality if result.quality is not None else np.zeros(result.alpha.shape, np.uint8)
+    q_all = result.quality if result.quality is not None else np.zeros(result.alpha.shape, np.uint8)
     # the same text as _csv_reference, faster: Python floats from tolist() (repr of a Python float
     # is the repr of the float64), the flag names once per distinct bitmask
-    flags = {int(v): "|".join(flag_names(v)) for v in np.unique(q)}
-    n_flagged = np.count_nonzero(q, axis=1).tolist()
+    flags = {int(v): "|".join(flag_names(v)) for v in np.unique(q_all)}
 
     def nums(arr):  # _num of every value
         return [repr(v) if math.isfinite(v) else "" for v in arr.tolist()]
@@ -495,16 +583,26 @@ def _csv(result: EstimationResult) -> str:
     def reprs(arr):  # repr(float(v)) of every value
         return [repr(v) for v in np.asarray(arr, float).tolist()]
 
-    t0, t1, r2o = reprs(result.t_start), reprs(result.t_stop), reprs(result.r2_overall)
-    ex = [reprs(getattr(result, k)) for k in extra]
-    for i in range(result.n_windows):
-        row = [i, t0[i], t1[i], *reprs(result.alpha[i]), r2o[i], *(e[i] for e in ex)]
-        if result.alpha_ci is not None:
-            row += nums(result.alpha_ci[i, :, 0]) + nums(result.alpha_ci[i, :, 1])
-        row += nums(alt[i]) + reprs(result.r2[i])
-        row += [flags[v] for v in q[i].tolist()] + [n_flagged[i]]
-        wr.writerow(row)
-    return buf.getvalue()
+    alt_all = _alt_alpha(result)
+    for b0 in range(0, result.n_windows, block):
+        b1 = min(result.n_windows, b0 + block)
+        q, alt, alpha, r2 = q_all[b0:b1], alt_all[b0:b1], np.asarray(result.alpha[b0:b1]), np.asarray(result.r2[b0:b1])
+        ci = None if result.alpha_ci is None else np.asarray(result.alpha_ci[b0:b1])
+        n_flagged = np.count_nonzero(q, axis=1).tolist()
+        t0, t1, r2o = reprs(result.t_start[b0:b1]), reprs(result.t_stop[b0:b1]), reprs(result.r2_overall[b0:b1])
+        ex = [reprs(getattr(result, k)[b0:b1]) for k in extra]
+        for j in range(b1 - b0):
+            row = [b0 + j, t0[j], t1[j], *reprs(alpha[j]), r2o[j], *(e[j] for e in ex)]
+            if ci is not None:
+                row += nums(ci[j, :, 0]) + nums(ci[j, :, 1])
+            row += nums(alt[j]) + reprs(r2[j])
+            row += [flags[v] for v in q[j].tolist()] + [n_flagged[j]]
+            wr.writerow(row)
+        yield buf.getvalue()
+        buf.seek(0)
+        buf.truncate()
+    if result.n_windows == 0:
+        yield buf.getvalue()
 
 
 def _csv_reference(result: EstimationResult) -> str:
@@ -647,7 +745,7 @@ def write_estimates(out_dir, result: EstimationResult) -> dict:
             summary[f"{key}_median"] = float(np.median(getattr(result, key)))
     return {
         "estimates": atomic_savez(out / "estimates.npz", **arrays),
-        "windows": atomic_write_text(out / "windows.csv", _csv(result)),
+        "windows": atomic_write_text(out / "windows.csv", _csv_parts(result)),
         "channels": atomic_write_text(out / "channels.csv", _channels_csv(result)),
         "json": atomic_write_json(out / "estimation.json", summary),
     }

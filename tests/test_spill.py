@@ -1,0 +1,129 @@
+"""Recordings longer than memory: per-window results kept on disk (``spill_dir``) give the in-memory result."""
+
+import zipfile
+
+import numpy as np
+import pytest
+
+from ecogsteer import DTLFON, simulate_seizure
+from ecogsteer.atomic import atomic_savez
+from ecogsteer.pipeline import estimate as E
+from ecogsteer.pipeline.batch import new_npy
+from ecogsteer.pipeline.estimate import estimate_recording, write_estimates
+
+SFREQ = 128.0
+
+
+@pytest.fixture(scope="module")
+def raw():
+    import mne
+
+    # orders near 1: two-valued likelihoods, so that some channel-windows take their second mode
+    pre = DTLFON([0.95, 1.0, 1.05], [[-0.2, 0.05, 0.0], [0.05, -0.25, 0.05], [0.0, 0.05, -0.2]])
+    ictal = DTLFON([0.97, 1.02, 1.08], [[-0.05, 0.03, 0.0], [0.03, -0.05, 0.03], [0.0, 0.03, -0.06]])
+    x, onset = simulate_seizure(pre, ictal, pre_seconds=30.0, ictal_seconds=10.0, sfreq=SFREQ, seed=3)
+    info = mne.create_info(["E1", "E2", "E3"], SFREQ, "ecog")
+    r = mne.io.RawArray(x.T, info, verbose="error")
+    r.set_annotations(mne.Annotations([onset], [0.0], ["seizure onset"]))
+    return r
+
+
+def _fields(result):
+    from dataclasses import fields
+
+    return {f.name: getattr(result, f.name) for f in fields(result)}
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return a.shape == b.shape and a.dtype == b.dtype and np.array_equal(a, b, equal_nan=a.dtype.kind == "f")
+    return a == b
+
+
+def test_spilled_run_equals_the_in_memory_run(raw, tmp_path):
+    kw = dict(window=0.5, chunk_windows=7, progress=False, history=0.5)
+    mem = estimate_recording(raw, **kw)
+    disk = estimate_recording(raw, spill_dir=tmp_path / "spill", **kw)
+    # the large arrays are memory maps of files in the folder, not copies in memory
+    for key in ("A", "A_plus_diag_alpha", "alpha_modes", "alpha_mode_deviance", "x_end"):
+        arr = getattr(disk, key)
+        assert isinstance(arr, np.memmap) and not arr.flags.writeable, key
+        assert str(tmp_path / "spill") in str(arr.filename), key
+    assert np.count_nonzero(mem.alpha_branch) > 0  # the on-disk branch resolution is exercised
+    a, b = _fields(mem), _fields(disk)
+    assert a.keys() == b.keys()
+    for key in a:
+        assert _same(a[key], b[key]), key
+    # and the files written are the same, byte for byte
+    pm, pd = write_estimates(tmp_path / "mem", mem), write_estimates(tmp_path / "disk", disk)
+    with np.load(pm["estimates"]) as zm, np.load(pd["estimates"]) as zd:
+        assert zm.files == zd.files
+        for key in zm.files:
+            assert _same(zm[key], zd[key]), key
+    for key in ("windows", "channels"):
+        assert pm[key].read_bytes() == pd[key].read_bytes()
+
+
+def test_resolution_on_disk_block_by_block_equals_in_memory(tmp_path, monkeypatch):
+    rng = np.random.default_rng(0)
+    W, n, M = 23, 4, 3
+    A = rng.standard_normal((W, n, n))
+    alpha_modes = np.full((W, n, M), np.nan)
+    alpha_modes[..., 0] = rng.uniform(0.5, 1.5, (W, n))
+    amb = rng.random((W, n)) < 0.4
+    alpha_modes[..., 1] = np.where(amb, rng.uniform(0, 0.5, (W, n)), np.nan)
+    w, i = np.nonzero(amb)
+    mode_index = np.column_stack([w, i, np.ones_like(w)])[::-1].copy()  # any order
+    mode_A = rng.standard_normal((w.size, n))[::-1].copy()
+    choice = np.where(amb & (rng.random((W, n)) < 0.5), 1, 0).astype(np.int8)
+    alpha = np.take_along_axis(alpha_modes, choice[..., None].astype(int), axis=2)[..., 0]
+    ref = E._resolved_A({"A": A, "mode_index": mode_index, "mode_A": mode_A, "alpha_modes": alpha_modes}, choice)
+    assert not np.array_equal(ref, A)
+    offset = new_npy(tmp_path / "A.npy", A.shape, A.dtype)
+    with open(tmp_path / "A.npy", "r+b") as fh:
+        fh.seek(offset)
+        fh.write(A.tobytes())
+    monkeypatch.setattr(E, "_DISK_BLOCK", 5 * n * n * 8)  # five windows per block
+    seen = []
+    est = {"A": np.load(tmp_path / "A.npy", mmap_mode="r"), "mode_index": mode_index, "mode_A": mode_A,
+           "alpha_modes": alpha_modes}
+    got_A, got_plus = E._resolve_on_disk(est, choice, alpha,
+                                         lambda ws, A_ws: seen.extend((w_, a.copy()) for w_, a in zip(ws, A_ws)))
+    np.testing.assert_array_equal(got_A, ref)
+    np.testing.assert_array_equal(got_plus, ref + alpha[:, :, None] * np.eye(n))
+    assert [s[0] for s in seen] == np.flatnonzero((choice > 0).any(axis=1)).tolist()
+    for w_, A_w in seen:
+        np.testing.assert_array_equal(A_w, ref[w_])
+    assert not (tmp_path / "A.npy").exists()  # replaced by the resolved copy
+
+
+def test_savez_copies_on_disk_arrays_into_the_same_archive(tmp_path):
+    a = np.arange(60.0).reshape(5, 3, 4)
+    offset = new_npy(tmp_path / "a.npy", a.shape, a.dtype)
+    with open(tmp_path / "a.npy", "r+b") as fh:
+        fh.seek(offset)
+        fh.write(a.tobytes())
+    m = np.load(tmp_path / "a.npy", mmap_mode="r")
+    arrays = {"A": m, "view": m[1:, ::2], "names": np.array(["x", "yy"]), "s": np.float64(3.0)}
+    atomic_savez(tmp_path / "ours.npz", **arrays)
+    np.savez(tmp_path / "numpy.npz", **{k: np.asarray(v) for k, v in arrays.items()})
+    with np.load(tmp_path / "ours.npz") as z1, np.load(tmp_path / "numpy.npz") as z2:
+        assert z1.files == z2.files
+        for k in z1.files:
+            assert _same(z1[k], z2[k]), k
+    with zipfile.ZipFile(tmp_path / "ours.npz") as zf:  # the member is the file itself
+        assert zf.read("A.npy") == (tmp_path / "a.npy").read_bytes()
+
+
+def test_cli_estimate_spills_and_leaves_no_working_files(raw, tmp_path):
+    from ecogsteer.cli import main
+
+    path = tmp_path / "rec_raw.fif"
+    raw.save(path, verbose="error")
+    out = tmp_path / "out"
+    assert main(["estimate", str(path), "--out", str(out), "--window", "0.5", "--no-progress"]) == 0
+    assert not [p for p in out.rglob("*") if p.name.startswith(".windows-")]
+    mem = estimate_recording(path, window=0.5, progress=False)
+    with np.load(out / "estimates.npz") as z:
+        np.testing.assert_array_equal(z["A"], mem.A)
+        np.testing.assert_array_equal(z["alpha"], mem.alpha)

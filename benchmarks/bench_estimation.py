@@ -245,14 +245,17 @@ def synthetic_edf(seconds: int, n_channels: int = N_CHANNELS, sfreq: float = SFR
     return path
 
 
-def _tree_rss(proc) -> int:
-    total = 0
+def _tree_rss(proc) -> tuple[int, int]:
+    """Resident bytes of the process tree: all, and without file-backed or shared pages (``rss − shared``)."""
+    total = anon = 0
     for p in [proc, *proc.children(recursive=True)]:
         try:
-            total += p.memory_info().rss
+            m = p.memory_info()
         except Exception:  # the process ended meanwhile
-            pass
-    return total
+            continue
+        total += m.rss
+        anon += m.rss - getattr(m, "shared", 0)
+    return total, anon
 
 
 def cli_estimate(path, estimator, extra=()):
@@ -270,9 +273,10 @@ def cli_estimate(path, estimator, extra=()):
     env["PYTHONPATH"] = str(HERE.parent) + os.pathsep + env.get("PYTHONPATH", "")
     t = time.perf_counter()
     proc = psutil.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
-    peak = 0
+    peak = peak_anon = 0
     while proc.poll() is None:
-        peak = max(peak, _tree_rss(proc))
+        rss, anon = _tree_rss(proc)
+        peak, peak_anon = max(peak, rss), max(peak_anon, anon)
         time.sleep(0.2)
     dt = time.perf_counter() - t
     err = proc.stderr.read().decode(errors="replace")
@@ -287,7 +291,8 @@ def cli_estimate(path, estimator, extra=()):
         shutil.rmtree(out, ignore_errors=True)
     if proc.returncode != 0:
         raise RuntimeError(f"ecogsteer estimate ({estimator}) failed:\n{err[-3000:]}")
-    return {"seconds": dt, "peak_bytes": peak, "windows": windows, "finite": finite, "load_average": load}
+    return {"seconds": dt, "peak_bytes": peak, "peak_anon_bytes": peak_anon, "windows": windows, "finite": finite,
+            "load_average": load}
 
 
 def fits_alone(path, estimator, n_windows=48, unknown_inputs=False):
@@ -367,7 +372,8 @@ def bench_recording(say, quick: bool):
             r["fits_s"], r["outside"] = fits, max(0.0, 1.0 - fits / r["seconds"])
             RECORDING_RUNS[est, dur] = r
             say(f"[estimation] recording {dur / 60:g} min, {est}: {r['windows']} windows in {r['seconds']:.1f} s "
-                f"(ecogsteer estimate, {cpus} CPUs); peak {r['peak_bytes'] / 1e9:.2f} GB (process tree); fits alone "
+                f"(ecogsteer estimate, {cpus} CPUs); peak {r['peak_bytes'] / 1e9:.2f} GB (process tree; "
+                f"{r['peak_anon_bytes'] / 1e9:.2f} GB not file-backed); fits alone "
                 f"{per_win[est] * 1e3:.1f} ms/window → {fits:.1f} s, outside the fits {100 * r['outside']:.0f} %; "
                 f"load average {r['load_average']:.1f}")
         r = RECORDING_RUNS[est, seconds]
@@ -386,9 +392,18 @@ def bench_recording(say, quick: bool):
         if long_run and (est, 4 * FULL_S) in RECORDING_RUNS:
             r4 = RECORDING_RUNS[est, 4 * FULL_S]
             note += (f"; 4 h: {r4['seconds']:.0f} s, ratio 4 h / 1 h {r4['seconds'] / r['seconds']:.2f} "
-                     f"(linear: 4), peak {r4['peak_bytes'] / 1e9:.2f} GB")
+                     f"(linear: 4), peak {r4['peak_bytes'] / 1e9:.2f} GB (1 h: {r['peak_bytes'] / 1e9:.2f} GB)")
         tgt = (f"≤ {target:g} s, peak < 2 GB" + (", outside fits ≤ 15 %" if est == "profile" else ""))
         rows.append(Row(f"recording 128 ch × 1 h ({what}), {est}, end to end", None, t_hour, tgt, ok, note))
+        if long_run and (est, 4 * FULL_S) in RECORDING_RUNS and not quick:
+            r4 = RECORDING_RUNS[est, 4 * FULL_S]
+            ratio = r4["seconds"] / r["seconds"]
+            rows.append(Row(f"streaming 128 ch × 4 h vs 1 h, {est}", None, r4["seconds"],
+                            "peak < 2 GB, cost linear (4 h / 1 h ≤ 4.4)",
+                            r4["peak_bytes"] < PEAK_TARGET_B and ratio <= 4.4 and r4["finite"],
+                            f"ratio 4 h / 1 h {ratio:.2f}; peak 1 h {r['peak_bytes'] / 1e9:.2f} GB, 4 h "
+                            f"{r4['peak_bytes'] / 1e9:.2f} GB (not file-backed: {r['peak_anon_bytes'] / 1e9:.2f}, "
+                            f"{r4['peak_anon_bytes'] / 1e9:.2f} GB); load average {r4['load_average']:.1f}"))
     return rows
 
 

@@ -37,7 +37,7 @@ import numpy as np
 from .errors import OutputError
 
 __all__ = ["atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_savez", "to_jsonable",
-           "output_lock", "ResultSet", "verify_result_set", "MANIFEST", "LOCK_NAME"]
+           "npy_file", "output_lock", "ResultSet", "verify_result_set", "MANIFEST", "LOCK_NAME"]
 
 log = logging.getLogger("ecogsteer.atomic")
 
@@ -139,7 +139,7 @@ def atomic_savez(path, **arrays) -> Path:
     return _atomic_write(path, lambda fh: _savez(fh, arrays))
 
 
-def _npy_file(a) -> str | None:
+def npy_file(a) -> str | None:
     """The ``.npy`` file ``a`` maps as a whole (as :func:`numpy.load` with ``mmap_mode`` opens it), else None."""
     import mmap
 
@@ -170,7 +170,7 @@ def _savez(fh, arrays: dict) -> None:
     with zipfile.ZipFile(fh, mode="w", compression=zipfile.ZIP_STORED, allowZip64=True) as zf:
         for key, val in arrays.items():
             with zf.open(f"{key}.npy", "w", force_zip64=True) as member:
-                src = _npy_file(val)
+                src = npy_file(val)
                 if src is None:
                     np.lib.format.write_array(member, np.asanyarray(val), allow_pickle=False)
                     continue

@@ -484,7 +484,7 @@ def _run_processes(recording, job, chunks, todo, done, workers):
                              initargs=(recording, job)) as pool:
         futs = {pool.submit(_process_chunk, *chunks[c]): c for c in todo}
         for fut in as_completed(futs):
-            done(futs[fut], fut.result())
+            done(futs.pop(fut), fut.result())  # popped: a finished future holds its result
 
 
 def _run_dask(recording, job, chunks, todo, done, scheduler, workers):
@@ -503,7 +503,8 @@ def _run_dask(recording, job, chunks, todo, done, scheduler, workers):
             rec_f, job_f = client.scatter([recording, job], broadcast=True)
             futs = {client.submit(fit_chunk, rec_f, job_f, *chunks[c], pure=False): c for c in todo}
             for fut in as_completed(futs):
-                done(futs[fut], fut.result())
+                done(futs.pop(fut), fut.result())  # popped: a finished future holds its result
+                fut.release()
         finally:
             client.close()
             if cluster is not None:

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_savez, atomic_write_json, atomic_write_text
+from ..atomic import atomic_savez, atomic_write_json, atomic_write_text, npy_file
 from ..estimation.profile import DEFAULT_ALPHA_MAX
 from ..estimation.wavelet import WAVELET_MEMORY
 from ..estimation.window import (BRANCH_RULES, DEFAULT_LAM_SCALE, QUALITY_FLAGS, QualityThresholds, _frozen,
@@ -406,13 +406,6 @@ def _resolved_A(est: dict, choice: np.ndarray, copy: bool = True) -> np.ndarray:
     return A
 
 
-def _on_disk(a) -> bool:
-    """True for a whole ``.npy`` file opened as a memory map (the arrays of a spilled run)."""
-    import mmap
-
-    return isinstance(a, np.memmap) and isinstance(a.base, mmap.mmap) and a.filename is not None
-
-
 def _npy_rows(a: np.memmap, w0: int, w1: int) -> np.ndarray:
     """Rows ``w0 … w1−1`` of an on-disk array, read (not mapped: the pages stay out of this process)."""
     row = a[:1].nbytes if a.shape[0] else 0
@@ -498,7 +491,7 @@ def as_estimation_result(est: dict, recording: Recording, job, settings: dict,
         def verdicts(ws, A_ws):  # on `workers` threads: the eigenvalue problems release the GIL
             list(pool.map(verdict, ws, A_ws))
 
-        if _on_disk(est["A"]):
+        if npy_file(est["A"]) is not None:
             A, A_plus = _resolve_on_disk(est, choice, alpha, verdicts)
         else:
             A = _resolved_A(est, choice, copy=not consume)

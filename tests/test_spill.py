@@ -127,3 +127,14 @@ def test_cli_estimate_spills_and_leaves_no_working_files(raw, tmp_path):
     with np.load(out / "estimates.npz") as z:
         np.testing.assert_array_equal(z["A"], mem.A)
         np.testing.assert_array_equal(z["alpha"], mem.alpha)
+
+
+def test_cached_chunks_keep_the_unknown_input_fields(raw, tmp_path):
+    path = tmp_path / "rec_raw.fif"
+    raw.save(path, verbose="error")
+    kw = dict(window=0.5, chunk_windows=16, progress=False, unknown_inputs=True, t_max=20.0)
+    first = estimate_recording(path, cache_dir=tmp_path / "cache", **kw)
+    again = estimate_recording(path, cache_dir=tmp_path / "cache", **kw)  # every chunk from the cache
+    assert first.B is not None and first.lam is not None
+    for key in ("B", "u_rms", "u_nonzero", "lam", "A", "alpha"):
+        assert _same(getattr(first, key), getattr(again, key)), key

@@ -43,6 +43,9 @@ _FIELDS = ("t_start", "t_stop", "alpha", "A", "alpha_ci", "alpha_at_bound", "r2"
            "long_memory_unstable", "alpha_modes", "alpha_mode_deviance", "n_modes", "alpha_ambiguous",
            "rel_err_persistence_channels", "hf_score", "mode_index", "mode_A")
 
+#: Fields of a chunk present only with some settings (unknown inputs: ``B``, the input summaries, ``λ``).
+_OPTIONAL = ("B", "u_rms", "u_nonzero", "lam")
+
 #: Modes of the profile kept per channel-window (``n_modes`` counts them all).
 MAX_MODES = 4
 
@@ -356,7 +359,8 @@ def _load_chunk(path: Path, key: str | None = None, windows: int | None = None,
             return None, "wrong shapes"
     if not all(np.all(np.isfinite(out[k])) for k in _FINITE):
         return None, "non-finite values"
-    return {k: v for k, v in out.items() if k in _FIELDS}, None  # (entries of older versions held A + diag α)
+    # (entries of older versions held A + diag α)
+    return {k: v for k, v in out.items() if k in _FIELDS or k in _OPTIONAL}, None
 
 
 #: Fewest windows for which ``parallel="auto"`` starts worker processes.

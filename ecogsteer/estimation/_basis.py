@@ -140,7 +140,10 @@ class _Design:
         self.n_terms = L if memory is None else min(L, memory + 1)
         j = np.arange(1, self.n_terms, dtype=float)
         self._jm1, self._inv_j = j - 1.0, 1.0 / j
-        self.nfft = sp_fft.next_fast_len(L + self.n_terms - 1, real=True)
+        # only rows k >= H + 1 of the convolutions are used: a circular convolution of length N is
+        # the linear one aliased by N, y[k] + y[k + N] + …, which is exact there once
+        # H + 1 + N >= L + n_terms − 1 (a quarter shorter than L + n_terms − 1 with a window of history)
+        self.nfft = sp_fft.next_fast_len(max(L, L + self.n_terms - 2 - self.H), real=True)
         self.Xf = sp_fft.rfft(full.T, n=self.nfft, axis=-1)  # (n, F), channel-major
         X = x[:-1]
         qr = _cholesky_qr2(X)

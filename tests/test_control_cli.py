@@ -250,9 +250,7 @@ def test_pt01_report_shows_controllability_with_the_onset_zone_and_its_auc(tmp_p
 
     from ecogsteer.pipeline.run import run_pipeline
 
-    rda = data_dir / "ds003029_pt01_sz1_ezfragility" / "pt01EcoG.rda"
-    if not rda.is_file():
-        pytest.skip(f"shared recording not found: {rda}")
+    rda = data_dir / "ds003029_pt01_sz1_ezfragility" / "pt01EcoG.rda"  # data_dir has checked every file
     chans = ["G1", "G2", "G7", "ATT1", "AD1", "AD2", "PD1", "G3"]
     soz = {"ATT1", "AD1", "AD2", "PD1"}
     f = tmp_path / "pt01.toml"
@@ -284,9 +282,7 @@ def test_pt01_report_shows_controllability_with_the_onset_zone_and_its_auc(tmp_p
 def test_control_cli_on_the_pt01_recording(tmp_path, data_dir, capsys):
     """A recording: estimated, its pre-ictal model analysed, the onset zone from the file's sozNames; the AUC and
     the exact p-value as Mann–Whitney and an enumeration give them; --horizon-seconds sets T = round(S · f_s)."""
-    rda = data_dir / "ds003029_pt01_sz1_ezfragility" / "pt01EcoG.rda"
-    if not rda.is_file():
-        pytest.skip(f"shared recording not found: {rda}")
+    rda = data_dir / "ds003029_pt01_sz1_ezfragility" / "pt01EcoG.rda"  # data_dir has checked every file
     chans = ["G1", "G2", "AD1", "AD2", "PD1", "G3"]
     out = tmp_path / "out"
     assert main(["control", str(rda), "--out", str(out), "--channels", *chans, "--window", "0.5", "--no-ci",

@@ -582,9 +582,7 @@ def test_pt01_controllability_modes_and_onset_zone(data_dir):
     from ecogsteer.core.onset_zone import onset_zone_statistics
     from ecogsteer.pipeline.estimate import estimate_recording
 
-    path = data_dir / PT01
-    if not path.exists():
-        pytest.skip(f"{path} is absent (../shared/data)")
+    path = data_dir / PT01  # data_dir has checked every file
     est = estimate_recording(path, window=1.0, progress=False)
     al, A = est.alpha[0], est.A[0]
     n = al.size

@@ -240,10 +240,7 @@ def test_pt01_onset_zone_labels_reach_estimates_report_and_rerun(tmp_path, data_
     from ecogsteer.preprocessing.preprocess import Preprocessing
     from ecogsteer.io.windows import plan_windows
 
-    rda = data_dir / "ds003029_pt01_sz1_ezfragility" / "pt01EcoG.rda"
-    if not rda.is_file():
-        import pytest
-        pytest.skip(f"shared recording not found: {rda}")
+    rda = data_dir / "ds003029_pt01_sz1_ezfragility" / "pt01EcoG.rda"  # data_dir has checked every file
     soz = ["ATT1", "ATT2", "AD1", "AD2", "AD3", "AD4", "PD1", "PD2", "PD3", "PD4"]
     rec = read_recording(rda)
     assert list(rec.soz_channels) == soz and rec.soz_source == "rda:sozNames"

@@ -56,9 +56,7 @@ def second_seizure(src, dst, seed=2):
 
 
 def cohort_pipeline(folder, data_dir):
-    src = data_dir / "neurovista_karoly_2ch_seizures" / "Seizure_1.mat"
-    if not src.is_file():
-        pytest.skip(f"shared recording not found: {src}")
+    src = data_dir / "neurovista_karoly_2ch_seizures" / "Seizure_1.mat"  # data_dir has checked every file
     shutil.copy(src, folder / "Seizure_1.mat")
     second_seizure(src, folder / "Seizure_2.mat")
     (folder / "cohort.toml").write_text(TOML)

@@ -36,8 +36,9 @@ LOCALHOST = "127.0.0.1"
 
 def rerun_executable() -> str:
     exe = Path(sys.executable).parent / "rerun"
-    if not exe.exists():
-        pytest.skip(f"no rerun executable beside {sys.executable} (rerun-sdk installs bin/rerun)")
+    if not exe.exists():  # a dependency of the project: its absence is a broken install, not a reason to skip
+        pytest.fail(f"no rerun executable beside {sys.executable}: rerun-sdk (a dependency) installs bin/rerun; "
+                    "reinstall with `make install`", pytrace=False)
     return str(exe)
 
 

@@ -23,9 +23,11 @@ default BLAS/FFT threads; the entry points choose their own thread counts).
    ``ecogsteer estimate EDF --out DIR --no-progress`` (1-s windows, defaults:
    bad-channel scan, demeaning, intervals, holdout, flags; one worker
    process per CPU from 256 windows on), as a process: wall time, peak memory
-   of the process tree (sampled every 0.2 s), the fits alone (``fit_window``
-   on a sample of the recording's windows with their history, one thread,
-   scaled to all windows on the workers) and the part outside the fits.
+   of the process tree (sampled every 0.2 s), the fits (``fit_window`` on a
+   sample of the recording's windows with their history, one thread, in one
+   process per CPU side by side as the workers run them, scaled to all
+   windows on the workers; also in one process alone) and the part outside
+   the fits.
    Profile: ≤ 60 s, peak < 2 GB, outside ≤ 15 %; wavelet: ≤ 20 s.  A
    10-minute run of each gives the duration curve (``bench_scaling``); with
    ``ECOGSTEER_BENCH_LONG=1`` a 4-hour run too (streaming: the ratio 4 h / 1 h
@@ -295,8 +297,13 @@ def cli_estimate(path, estimator, extra=()):
             "load_average": load}
 
 
-def fits_alone(path, estimator, n_windows=48, unknown_inputs=False):
-    """Mean seconds of ``fit_window`` per window, on the recording's own windows and history (1 thread)."""
+def fits_alone(path, estimator, n_windows=48, unknown_inputs=False, first=0, start_at=None):
+    """Mean seconds of ``fit_window`` per window, on the recording's own windows and history (1 thread).
+
+    Windows ``first … first + n_windows − 1`` of the recording's first minutes
+    (the first of them is a warm-up, not counted); with ``start_at`` (a
+    ``time.time()``), the counted fits wait for that moment.
+    """
     from ecogsteer.pipeline.batch import prepare_job
     from ecogsteer.io.recording import read_recording
     from ecogsteer.preprocessing.preprocess import Preprocessing
@@ -305,14 +312,34 @@ def fits_alone(path, estimator, n_windows=48, unknown_inputs=False):
     rec = read_recording(path)
     kw = {"estimator": estimator, "unknown_inputs": unknown_inputs}
     used, job, _ = prepare_job(rec, window=1.0, step=None, history="window", preprocessing=Preprocessing(),
-                               fit_kwargs=kw, t_min=None, t_max=60.0)
+                               fit_kwargs=kw, t_min=None, t_max=float(first + n_windows + 2))
     times = []
     with threadpool_limits(1):
-        for w in iter_plan(used, job.plan, 0, min(n_windows, job.starts.size)):
+        for w in iter_plan(used, job.plan, first, min(first + n_windows, job.starts.size)):
             t = time.perf_counter()
             fit_window(w.data, history=w.history, **kw)
             times.append(time.perf_counter() - t)
+            if start_at is not None and len(times) == 1:
+                time.sleep(max(0.0, start_at - time.time()))
     return float(np.mean(times[1:]))  # the first includes the kernel basis
+
+
+def fits_side_by_side(path, estimator, workers, n_windows=48):
+    """Mean seconds of ``fit_window`` per window with ``workers`` processes fitting at once (1 thread each).
+
+    The fits as the command line runs them: one worker process per CPU, side
+    by side, sharing the memory bandwidth and caches (each process fits its
+    own ``n_windows`` windows, as :func:`fits_alone`).  The mean over the
+    processes of their per-window means.
+    """
+    from concurrent.futures import ProcessPoolExecutor
+    import multiprocessing as mp
+
+    start_at = time.time() + 20.0  # every process started, its windows read and its first fit done
+    with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
+        futs = [pool.submit(fits_alone, path, estimator, n_windows, False, (i + 1) * n_windows, start_at)
+                for i in range(workers)]
+        return float(np.mean([f.result() for f in futs]))
 
 
 def reference_on_recording(path, n_windows=20):
@@ -354,7 +381,7 @@ def bench_recording(say, quick: bool):
     cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     durations = sorted({QUICK_S, seconds} | ({4 * FULL_S} if long_run else set()))
     rows = []
-    per_win = {}
+    per_win, per_win_sbs = {}, {}
     for est in ("profile", "wavelet"):
         per_win[est] = None
         for dur in durations:
@@ -364,17 +391,22 @@ def bench_recording(say, quick: bool):
                 f"({path.stat().st_size / 1e6:.0f} MB, {time.perf_counter() - t:.0f} s to write or find)")
             if per_win[est] is None:
                 per_win[est] = fits_alone(path, est)
+                per_win_sbs[est] = fits_side_by_side(path, est, cpus) if cpus > 1 else per_win[est]
                 if est == "profile":
                     ref_ok, ref_note = reference_on_recording(path)
                     say(f"[estimation] {ref_note}")
             r = cli_estimate(path, est)
-            fits = per_win[est] * r["windows"] / cpus
+            # the fits as the workers run them: one process per CPU side by side (they share the memory
+            # bandwidth and the caches, so each is slower than one alone)
+            fits = per_win_sbs[est] * r["windows"] / cpus
             r["fits_s"], r["outside"] = fits, max(0.0, 1.0 - fits / r["seconds"])
+            r["outside_alone"] = max(0.0, 1.0 - per_win[est] * r["windows"] / cpus / r["seconds"])
             RECORDING_RUNS[est, dur] = r
             say(f"[estimation] recording {dur / 60:g} min, {est}: {r['windows']} windows in {r['seconds']:.1f} s "
                 f"(ecogsteer estimate, {cpus} CPUs); peak {r['peak_bytes'] / 1e9:.2f} GB (process tree; "
-                f"{r['peak_anon_bytes'] / 1e9:.2f} GB not file-backed); fits alone "
-                f"{per_win[est] * 1e3:.1f} ms/window → {fits:.1f} s, outside the fits {100 * r['outside']:.0f} %; "
+                f"{r['peak_anon_bytes'] / 1e9:.2f} GB not file-backed); fits {per_win_sbs[est] * 1e3:.1f} ms/window "
+                f"side by side on {cpus} processes ({per_win[est] * 1e3:.1f} ms alone) → {fits:.1f} s, outside the "
+                f"fits {100 * r['outside']:.0f} % ({100 * r['outside_alone']:.0f} % against one process alone); "
                 f"load average {r['load_average']:.1f}")
         r = RECORDING_RUNS[est, seconds]
         target = PROFILE_TARGET_S if est == "profile" else WAVELET_TARGET_S
@@ -384,8 +416,10 @@ def bench_recording(say, quick: bool):
               and (est != "profile" or (r["outside"] <= OUTSIDE_TARGET and ref_ok)))
         what = "1 h" if not quick else f"{seconds // 60} min ×{scale:g}"
         note = (f"{r['windows']} windows of 1 s, {N_CHANNELS} ch, `ecogsteer estimate` as a process ({cpus} CPUs, "
-                f"default threads); peak {r['peak_bytes'] / 1e9:.2f} GB; fits alone {per_win[est] * 1e3:.1f} ms per "
-                f"window (1 thread) → {r['fits_s']:.0f} s; outside the fits {100 * r['outside']:.0f} %; "
+                f"default threads); peak {r['peak_bytes'] / 1e9:.2f} GB; fits {per_win_sbs[est] * 1e3:.1f} ms per "
+                f"window side by side on {cpus} processes (1 thread each; {per_win[est] * 1e3:.1f} ms alone) → "
+                f"{r['fits_s']:.0f} s; outside the fits {100 * r['outside']:.0f} % ("
+                f"{100 * r['outside_alone']:.0f} % against one process alone); "
                 f"{'measured' if not quick else f'EXTRAPOLATED ×{scale:g}'}; load average {r['load_average']:.1f}")
         if est == "profile":
             note += "; " + ref_note

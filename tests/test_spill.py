@@ -7,6 +7,7 @@ import pytest
 
 from ecogsteer import DTLFON, simulate_seizure
 from ecogsteer.atomic import atomic_savez
+from ecogsteer.core.model import stability_long_memory
 from ecogsteer.pipeline import estimate as E
 from ecogsteer.pipeline.batch import new_npy
 from ecogsteer.pipeline.estimate import estimate_recording, write_estimates
@@ -87,11 +88,14 @@ def test_resolution_on_disk_block_by_block_equals_in_memory(tmp_path, monkeypatc
     seen = []
     est = {"A": np.load(tmp_path / "A.npy", mmap_mode="r"), "mode_index": mode_index, "mode_A": mode_A,
            "alpha_modes": alpha_modes}
+    need = np.flatnonzero(amb.any(axis=1))  # the windows with a second mode
+    assert (choice > 0).any(axis=1).sum() < need.size  # some keep their first mode everywhere
     got_A, got_plus = E._resolve_on_disk(est, choice, alpha,
-                                         lambda ws, A_ws: seen.extend((w_, a.copy()) for w_, a in zip(ws, A_ws)))
+                                         lambda ws, A_ws: seen.extend((w_, a.copy()) for w_, a in zip(ws, A_ws)),
+                                         need)
     np.testing.assert_array_equal(got_A, ref)
     np.testing.assert_array_equal(got_plus, ref + alpha[:, :, None] * np.eye(n))
-    assert [s[0] for s in seen] == np.flatnonzero((choice > 0).any(axis=1)).tolist()
+    assert [s[0] for s in seen] == need.tolist()
     for w_, A_w in seen:
         np.testing.assert_array_equal(A_w, ref[w_])
     assert not (tmp_path / "A.npy").exists()  # replaced by the resolved copy
@@ -138,3 +142,27 @@ def test_cached_chunks_keep_the_unknown_input_fields(raw, tmp_path):
     assert first.B is not None and first.lam is not None
     for key in ("B", "u_rms", "u_nonzero", "lam", "A", "alpha"):
         assert _same(getattr(first, key), getattr(again, key)), key
+
+
+@pytest.mark.parametrize("spill", [False, True])
+def test_reed_radii_of_resolved_windows_on_worker_processes(raw, tmp_path, monkeypatch, spill):
+    # every window whose branch changed gets its Reed radius from a worker process
+    from ecogsteer.pipeline import batch
+
+    monkeypatch.setattr(E, "_VERDICTS_PER_PROCESS", 1)
+    pools = []
+    make = batch.process_pool
+    monkeypatch.setattr(batch, "process_pool", lambda workers, **k: pools.append(workers) or make(workers, **k))
+    kw = dict(window=0.5, chunk_windows=7, progress=False, history=0.5)
+    res = estimate_recording(raw, spill_dir=tmp_path / "spill" if spill else None, parallel="auto", workers=2, **kw)
+    assert pools == [2]  # the verdicts' pool (80 windows: the fits ran in this process)
+    changed = np.flatnonzero(np.asarray(res.alpha_branch).any(axis=1))
+    assert changed.size > 2 and np.asarray(res.alpha_ambiguous).any(axis=1).sum() > changed.size
+    for w in range(res.alpha.shape[0]):  # independently: the spectral radius of A + diag α, every window
+        rho = np.max(np.abs(np.linalg.eigvals(np.asarray(res.A[w]) + np.diag(res.alpha[w]))))
+        assert res.reed_radius[w] == pytest.approx(rho, rel=1e-12, abs=1e-14), w
+    assert res.long_memory_unstable is not None  # 3 channels: the exact test on every window too
+    for w in changed:
+        assert res.long_memory_unstable[w] == stability_long_memory(res.alpha[w], np.asarray(res.A[w])).measure
+    serial = estimate_recording(raw, parallel="serial", **kw)
+    np.testing.assert_array_equal(res.reed_radius, serial.reed_radius)

@@ -90,8 +90,24 @@ class WindowJob:
         return [(i, min(i + size, W)) for i in range(0, W, size)]
 
 
+def two_modes(alpha_modes) -> np.ndarray:
+    """Whether a window has a channel with a second mode (``alpha_modes`` ``(…, n, M)`` → ``(…)`` bool).
+
+    Only such a window can take another mode when the branches are resolved
+    (:func:`~ecogsteer.estimation.window.resolve_branches`).
+    """
+    m = np.asarray(alpha_modes, dtype=float)
+    if m.shape[-1] < 2:
+        return np.zeros(m.shape[:-2], bool)
+    return np.isfinite(m[..., 1]).any(axis=-1)
+
+
 def fit_chunk(recording, job: WindowJob, i0: int, i1: int) -> dict:
-    """Fit windows ``i0 … i1−1`` of ``job`` on ``recording``; returns stacked arrays."""
+    """Fit windows ``i0 … i1−1`` of ``job`` on ``recording``; returns stacked arrays.
+
+    ``reed_radius`` and ``long_memory_unstable`` are NaN for windows with a
+    second mode (:func:`two_modes`): they are computed after the branches are resolved.
+    """
     from threadpoolctl import threadpool_limits
 
     from ..errors import EstimationError
@@ -125,16 +141,20 @@ def fit_chunk(recording, job: WindowJob, i0: int, i1: int) -> dict:
                     mode_index.append(np.column_stack([np.full(ch.size, w.index), ch, k + 1]))
                     mode_A.append(fit.alpha_mode_A[ch, k + 1])
             # the exact test needs α >= 0 ((1 − z⁻¹)^α has a pole at z = 1 otherwise); the published
-            # wavelet estimate is occasionally negative
+            # wavelet estimate is occasionally negative.  A window with a second mode may take it when
+            # the branches are resolved: its verdicts are then computed once, for the chosen modes
+            # (pipeline.estimate.as_estimation_result), not here
+            two = bool(two_modes(modes))
             lm = (stability_long_memory(fit.alpha, fit.A, locate=False).measure
-                  if n <= MAX_CHANNELS_PER_WINDOW_STABILITY and np.all(fit.alpha >= 0) else np.nan)
+                  if not two and n <= MAX_CHANNELS_PER_WINDOW_STABILITY and np.all(fit.alpha >= 0) else np.nan)
+            reed = np.nan if two else stability_reed(fit.alpha, fit.A).measure
             rows.append({
                 "t_start": w.t_start, "t_stop": w.t_stop, "alpha": fit.alpha, "A": fit.A,
                 "alpha_ci": fit.alpha_ci if fit.alpha_ci is not None else np.full((n, 2), np.nan),
                 "alpha_at_bound": fit.alpha_at_bound, "r2": fit.r2, "r2_overall": fit.r2_overall,
                 "rel_err_persistence": np.nan if fit.rel_err_persistence is None else fit.rel_err_persistence,
                 "rel_err_var1": np.nan if fit.rel_err_var1 is None else fit.rel_err_var1,
-                "rank": fit.rank, "x_end": w.data[-1], "reed_radius": stability_reed(fit.alpha, fit.A).measure,
+                "rank": fit.rank, "x_end": w.data[-1], "reed_radius": reed,
                 "long_memory_unstable": lm, "alpha_modes": modes, "alpha_mode_deviance": dev,
                 "n_modes": n_modes, "alpha_ambiguous": fit.alpha_ambiguous,
                 "rel_err_persistence_channels": (np.full(n, np.nan) if fit.rel_err_persistence_channels is None
@@ -472,6 +492,19 @@ def _process_chunk(i0, i1):
     return fit_chunk(recording, job, i0, i1)
 
 
+def process_pool(workers: int, **kwargs):
+    """A ``ProcessPoolExecutor`` of ``workers`` processes forked from this one (spawned where fork is unavailable).
+
+    Forked workers start with this process's imports and open files; keyword
+    arguments go to the executor (``initializer``, ``initargs``).
+    """
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor
+
+    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+    return ProcessPoolExecutor(int(workers), mp_context=ctx, **kwargs)
+
+
 def _run_processes(recording, job, chunks, todo, done, workers):
     """The chunks on ``workers`` forked processes (``concurrent.futures``), results in completion order.
 
@@ -480,12 +513,9 @@ def _run_processes(recording, job, chunks, todo, done, workers):
     longer than the fits of a 10-minute wavelet run); where ``fork`` is not
     available, ``spawn`` (the recording and job pickled once per worker).
     """
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import as_completed
 
-    ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-    with ProcessPoolExecutor(int(workers), mp_context=ctx, initializer=_process_init,
-                             initargs=(recording, job)) as pool:
+    with process_pool(workers, initializer=_process_init, initargs=(recording, job)) as pool:
         futs = {pool.submit(_process_chunk, *chunks[c]): c for c in todo}
         for fut in as_completed(futs):
             done(futs.pop(fut), fut.result())  # popped: a finished future holds its result

@@ -419,10 +419,11 @@ def _npy_rows(a: np.memmap, w0: int, w1: int) -> np.ndarray:
 _DISK_BLOCK = 64 << 20
 
 
-def _resolve_on_disk(est: dict, choice: np.ndarray, alpha: np.ndarray, verdicts):
+def _resolve_on_disk(est: dict, choice: np.ndarray, alpha: np.ndarray, verdicts, need: np.ndarray):
     """:func:`_resolved_A` and ``A + diag α`` for estimates on disk, block by block into new files beside them.
 
-    Calls ``verdicts(windows, their A)`` for the windows with a changed row, block by block.  The
+    Calls ``verdicts(windows, their resolved A stacked)`` for the windows
+    ``need`` (sorted; those with a second mode), block by block.  The
     original ``A`` file is removed; returns the two results as read-only
     memory maps.
     """
@@ -444,13 +445,25 @@ def _resolve_on_disk(est: dict, choice: np.ndarray, alpha: np.ndarray, verdicts)
             lo, hi = np.searchsorted(w_all, [w0, w1])
             if hi > lo:
                 A_b[w_all[lo:hi] - w0, i_all[lo:hi]] = est["mode_A"][r_all[lo:hi]]
-                ws = np.unique(w_all[lo:hi])
-                verdicts(ws, [A_b[w - w0] for w in ws])
+            lo, hi = np.searchsorted(need, [w0, w1])
+            if hi > lo:
+                verdicts(need[lo:hi], A_b[need[lo:hi] - w0])
             f_a.write(A_b.tobytes())
             A_b[:, np.arange(n), np.arange(n)] += alpha[w0:w1]
             f_p.write(A_b.tobytes())
     Path(A_in.filename).unlink(missing_ok=True)  # the resolved copy replaces it (the map stays valid)
     return tuple(np.load(files[k][0], mmap_mode="r") for k in ("A_resolved", "A_plus_diag_alpha"))
+
+
+#: Fewest windows' Reed radii worth a worker process of their own (one eigenvalue problem of n × n each).
+_VERDICTS_PER_PROCESS = 16
+
+
+def _reed_radii(alpha: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """``stability_reed(alpha[w], A[w]).measure`` for every window ``w`` of a stack (a worker's share)."""
+    from ..core.model import stability_reed
+
+    return np.array([stability_reed(a, A_w).measure for a, A_w in zip(alpha, A)], dtype=float)
 
 
 def as_estimation_result(est: dict, recording: Recording, job, settings: dict,
@@ -459,17 +472,17 @@ def as_estimation_result(est: dict, recording: Recording, job, settings: dict,
     """An :class:`EstimationResult` from the stacked window arrays of :func:`ecogsteer.pipeline.batch.estimate_windows`.
 
     Resolves the ambiguous channel-windows (:func:`~ecogsteer.estimation.window.resolve_branches`),
-    refits their rows of ``A`` from the stored mode rows, recomputes the
-    window's stability indicators where a row changed, and sets the quality flags.
+    refits their rows of ``A`` from the stored mode rows, computes the
+    stability indicators of the windows with a second mode (left NaN by
+    :func:`~ecogsteer.pipeline.batch.fit_chunk`) for the chosen modes, and sets the quality flags.
     ``consume``: ``est`` is not used afterwards, so its ``A`` is resolved in
-    place (one copy of the ``(W, n, n)`` array less).  ``workers``: threads
-    for the stability verdicts of the windows whose rows changed.
+    place (one copy of the ``(W, n, n)`` array less).  ``workers``: processes
+    for the Reed radii of the windows whose rows changed (an eigenvalue
+    problem per window, which holds the GIL: threads would not run them side
+    by side).
     """
-    from concurrent.futures import ThreadPoolExecutor
-
-    from .batch import MAX_CHANNELS_PER_WINDOW_STABILITY
-    from ..core._threads import blas_limit
-    from ..core.model import stability_long_memory, stability_reed
+    from .batch import MAX_CHANNELS_PER_WINDOW_STABILITY, process_pool, two_modes
+    from ..core.model import stability_long_memory
 
     has_ci = not np.all(np.isnan(est["alpha_ci"]))
     held = not np.all(np.isnan(est["rel_err_persistence"]))
@@ -482,23 +495,34 @@ def as_estimation_result(est: dict, recording: Recording, job, settings: dict,
     reed = np.array(est["reed_radius"], dtype=float)
     lm = np.array(est["long_memory_unstable"], dtype=float)
 
-    def verdict(w, A_w):  # the window's stability verdicts for the chosen modes
-        reed[w] = stability_reed(alpha[w], A_w).measure
-        if not np.isnan(lm[w]) or (n <= MAX_CHANNELS_PER_WINDOW_STABILITY and np.all(alpha[w] >= 0)):
-            lm[w] = stability_long_memory(alpha[w], A_w).measure if np.all(alpha[w] >= 0) else np.nan
+    pool = []  # made at the first block large enough to share
 
-    with ThreadPoolExecutor(max(1, int(workers))) as pool, blas_limit(1):
-        def verdicts(ws, A_ws):  # on `workers` threads: the eigenvalue problems release the GIL
-            list(pool.map(verdict, ws, A_ws))
+    def verdicts(ws, A_ws):  # the stability verdicts of windows ws for their chosen modes
+        parts = min(int(workers), len(ws) // _VERDICTS_PER_PROCESS)
+        if parts > 1:
+            if not pool:
+                pool.append(process_pool(workers))
+            split = np.array_split(np.arange(len(ws)), parts)
+            reed[ws] = np.concatenate(list(pool[0].map(_reed_radii, [alpha[ws[s]] for s in split],
+                                                       [A_ws[s] for s in split])))
+        else:
+            reed[ws] = _reed_radii(alpha[ws], A_ws)
+        for w, A_w in zip(ws, A_ws):
+            lm[w] = (stability_long_memory(alpha[w], A_w).measure
+                     if n <= MAX_CHANNELS_PER_WINDOW_STABILITY and np.all(alpha[w] >= 0) else np.nan)
 
+    need = np.flatnonzero(two_modes(modes))  # fit_chunk left their verdicts to us
+    try:
         if npy_file(est["A"]) is not None:
-            A, A_plus = _resolve_on_disk(est, choice, alpha, verdicts)
+            A, A_plus = _resolve_on_disk(est, choice, alpha, verdicts, need)
         else:
             A = _resolved_A(est, choice, copy=not consume)
             A_plus = A.copy()  # A + diag α, without a (W, n, n) temporary
             A_plus[:, np.arange(n), np.arange(n)] += alpha
-            changed = np.flatnonzero((choice > 0).any(axis=1))
-            verdicts(changed, [A[w] for w in changed])
+            verdicts(need, A[need])
+    finally:
+        for p in pool:
+            p.shutdown()
     if estimator == "profile":
         at_bound = (alpha <= 0.0) | (alpha >= float(settings.get("alpha_max", DEFAULT_ALPHA_MAX)))
     else:

@@ -23,7 +23,7 @@ default BLAS/FFT threads; the entry points choose their own thread counts).
    ``ecogsteer estimate EDF --out DIR --no-progress`` (1-s windows, defaults:
    bad-channel scan, demeaning, intervals, holdout, flags; one worker
    process per CPU from 256 windows on), as a process: wall time, peak memory
-   of the process tree (sampled every 0.2 s), the fits (``fit_window`` on a
+   of the process tree (the sum of its PSS, sampled every 0.2 s), the fits (``fit_window`` on a
    sample of the recording's windows with their history, one thread, in one
    process per CPU side by side as the workers run them, scaled to all
    windows on the workers; also in one process alone) and the part outside
@@ -247,17 +247,42 @@ def synthetic_edf(seconds: int, n_channels: int = N_CHANNELS, sfreq: float = SFR
     return path
 
 
-def _tree_rss(proc) -> tuple[int, int]:
-    """Resident bytes of the process tree: all, and without file-backed or shared pages (``rss − shared``)."""
-    total = anon = 0
+def _smaps_rollup(pid: int) -> dict | None:
+    """``/proc/PID/smaps_rollup`` in bytes (Linux ≥ 4.14), or None."""
+    try:
+        with open(f"/proc/{pid}/smaps_rollup") as fh:
+            return {k: int(v.split()[0]) * 1024 for k, v in (ln.split(":", 1) for ln in fh if ":" in ln and
+                                                             ln.split(":", 1)[1].strip().endswith("kB"))}
+    except (OSError, ValueError):
+        return None
+
+
+def _tree_rss(proc) -> tuple[int, int, int]:
+    """Memory of the process tree: ``(Σ PSS, Σ PSS of anonymous pages, Σ RSS)`` in bytes.
+
+    PSS (proportional set size) counts a page shared by k processes as 1/k
+    in each, so the sum is the memory the tree holds: forked workers share
+    their parent's pages copy-on-write, and a sum of RSS would count those
+    once per process.  "Anonymous" leaves out the file-backed pages (the
+    memory-mapped result files and the page cache of the recording, which
+    the kernel may drop at any time).  Without ``smaps_rollup``: RSS and
+    ``rss − shared`` per process.
+    """
+    total = anon = rss = 0
     for p in [proc, *proc.children(recursive=True)]:
         try:
             m = p.memory_info()
         except Exception:  # the process ended meanwhile
             continue
-        total += m.rss
-        anon += m.rss - getattr(m, "shared", 0)
-    return total, anon
+        r = _smaps_rollup(p.pid)
+        rss += m.rss
+        if r is not None and "Pss" in r and "Pss_Anon" in r:
+            total += r["Pss"]
+            anon += r["Pss_Anon"]
+        else:
+            total += m.rss
+            anon += m.rss - getattr(m, "shared", 0)
+    return total, anon, rss
 
 
 def cli_estimate(path, estimator, extra=()):
@@ -275,10 +300,10 @@ def cli_estimate(path, estimator, extra=()):
     env["PYTHONPATH"] = str(HERE.parent) + os.pathsep + env.get("PYTHONPATH", "")
     t = time.perf_counter()
     proc = psutil.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
-    peak = peak_anon = 0
+    peak = peak_anon = peak_rss = 0
     while proc.poll() is None:
-        rss, anon = _tree_rss(proc)
-        peak, peak_anon = max(peak, rss), max(peak_anon, anon)
+        pss, anon, rss = _tree_rss(proc)
+        peak, peak_anon, peak_rss = max(peak, pss), max(peak_anon, anon), max(peak_rss, rss)
         time.sleep(0.2)
     dt = time.perf_counter() - t
     err = proc.stderr.read().decode(errors="replace")
@@ -293,8 +318,8 @@ def cli_estimate(path, estimator, extra=()):
         shutil.rmtree(out, ignore_errors=True)
     if proc.returncode != 0:
         raise RuntimeError(f"ecogsteer estimate ({estimator}) failed:\n{err[-3000:]}")
-    return {"seconds": dt, "peak_bytes": peak, "peak_anon_bytes": peak_anon, "windows": windows, "finite": finite,
-            "load_average": load}
+    return {"seconds": dt, "peak_bytes": peak, "peak_anon_bytes": peak_anon, "peak_rss_bytes": peak_rss,
+            "windows": windows, "finite": finite, "load_average": load}
 
 
 def fits_alone(path, estimator, n_windows=48, unknown_inputs=False, first=0, start_at=None):
@@ -329,17 +354,28 @@ def fits_side_by_side(path, estimator, workers, n_windows=48):
 
     The fits as the command line runs them: one worker process per CPU, side
     by side, sharing the memory bandwidth and caches (each process fits its
-    own ``n_windows`` windows, as :func:`fits_alone`).  The mean over the
-    processes of their per-window means.
+    the same ``n_windows`` windows as :func:`fits_alone`).  The mean over
+    the processes of their per-window means.
     """
     from concurrent.futures import ProcessPoolExecutor
     import multiprocessing as mp
 
-    start_at = time.time() + 20.0  # every process started, its windows read and its first fit done
+    start_at = time.time() + 10.0  # every process started, its windows read and its first fit done
     with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as pool:
-        futs = [pool.submit(fits_alone, path, estimator, n_windows, False, (i + 1) * n_windows, start_at)
-                for i in range(workers)]
+        futs = [pool.submit(fits_alone, path, estimator, n_windows, False, 0, start_at) for _ in range(workers)]
         return float(np.mean([f.result() for f in futs]))
+
+
+def fits_per_window(path, estimator, workers, repeats=3):
+    """Per-window fit times alone and side by side, ``repeats`` of each interleaved: medians and (min, max).
+
+    Interleaved, so that a slow spell of the shared machine does not fall on one of the two only.
+    """
+    alone, sbs = [], []
+    for _ in range(repeats):
+        alone.append(fits_alone(path, estimator))
+        sbs.append(fits_side_by_side(path, estimator, workers) if workers > 1 else alone[-1])
+    return (float(np.median(alone)), float(np.median(sbs)), (min(alone), max(alone)), (min(sbs), max(sbs)))
 
 
 def reference_on_recording(path, n_windows=20):
@@ -390,8 +426,10 @@ def bench_recording(say, quick: bool):
             say(f"[estimation] synthetic EDF {N_CHANNELS} ch × {int(dur * SFREQ):,} samples at {SFREQ:g} Hz "
                 f"({path.stat().st_size / 1e6:.0f} MB, {time.perf_counter() - t:.0f} s to write or find)")
             if per_win[est] is None:
-                per_win[est] = fits_alone(path, est)
-                per_win_sbs[est] = fits_side_by_side(path, est, cpus) if cpus > 1 else per_win[est]
+                per_win[est], per_win_sbs[est], sp_alone, sp_sbs = fits_per_window(path, est, cpus)
+                say(f"[estimation] fits {est}, 3 interleaved runs of 47 windows: alone {per_win[est] * 1e3:.1f} ms "
+                    f"(min {sp_alone[0] * 1e3:.1f}, max {sp_alone[1] * 1e3:.1f}), side by side on {cpus} processes "
+                    f"{per_win_sbs[est] * 1e3:.1f} ms (min {sp_sbs[0] * 1e3:.1f}, max {sp_sbs[1] * 1e3:.1f})")
                 if est == "profile":
                     ref_ok, ref_note = reference_on_recording(path)
                     say(f"[estimation] {ref_note}")
@@ -403,8 +441,9 @@ def bench_recording(say, quick: bool):
             r["outside_alone"] = max(0.0, 1.0 - per_win[est] * r["windows"] / cpus / r["seconds"])
             RECORDING_RUNS[est, dur] = r
             say(f"[estimation] recording {dur / 60:g} min, {est}: {r['windows']} windows in {r['seconds']:.1f} s "
-                f"(ecogsteer estimate, {cpus} CPUs); peak {r['peak_bytes'] / 1e9:.2f} GB (process tree; "
-                f"{r['peak_anon_bytes'] / 1e9:.2f} GB not file-backed); fits {per_win_sbs[est] * 1e3:.1f} ms/window "
+                f"(ecogsteer estimate, {cpus} CPUs); peak {r['peak_bytes'] / 1e9:.2f} GB (process tree, PSS; "
+                f"{r['peak_anon_bytes'] / 1e9:.2f} GB not file-backed; Σ RSS {r['peak_rss_bytes'] / 1e9:.2f} GB); "
+                f"fits {per_win_sbs[est] * 1e3:.1f} ms/window "
                 f"side by side on {cpus} processes ({per_win[est] * 1e3:.1f} ms alone) → {fits:.1f} s, outside the "
                 f"fits {100 * r['outside']:.0f} % ({100 * r['outside_alone']:.0f} % against one process alone); "
                 f"load average {r['load_average']:.1f}")
@@ -416,8 +455,9 @@ def bench_recording(say, quick: bool):
               and (est != "profile" or (r["outside"] <= OUTSIDE_TARGET and ref_ok)))
         what = "1 h" if not quick else f"{seconds // 60} min ×{scale:g}"
         note = (f"{r['windows']} windows of 1 s, {N_CHANNELS} ch, `ecogsteer estimate` as a process ({cpus} CPUs, "
-                f"default threads); peak {r['peak_bytes'] / 1e9:.2f} GB; fits {per_win_sbs[est] * 1e3:.1f} ms per "
-                f"window side by side on {cpus} processes (1 thread each; {per_win[est] * 1e3:.1f} ms alone) → "
+                f"default threads); peak {r['peak_bytes'] / 1e9:.2f} GB (PSS of the process tree; Σ RSS "
+                f"{r['peak_rss_bytes'] / 1e9:.2f} GB); fits {per_win_sbs[est] * 1e3:.1f} ms per window side by "
+                f"side on {cpus} processes (1 thread each, median of 3; {per_win[est] * 1e3:.1f} ms alone) → "
                 f"{r['fits_s']:.0f} s; outside the fits {100 * r['outside']:.0f} % ("
                 f"{100 * r['outside_alone']:.0f} % against one process alone); "
                 f"{'measured' if not quick else f'EXTRAPOLATED ×{scale:g}'}; load average {r['load_average']:.1f}")

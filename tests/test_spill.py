@@ -166,3 +166,30 @@ def test_reed_radii_of_resolved_windows_on_worker_processes(raw, tmp_path, monke
         assert res.long_memory_unstable[w] == stability_long_memory(res.alpha[w], np.asarray(res.A[w])).measure
     serial = estimate_recording(raw, parallel="serial", **kw)
     np.testing.assert_array_equal(res.reed_radius, serial.reed_radius)
+
+
+def test_runs_spill_into_their_own_folders_and_a_failure_leaves_none(raw, tmp_path, monkeypatch):
+    kw = dict(window=0.5, chunk_windows=7, progress=False, history=0.5, t_max=12.0)
+    first = estimate_recording(raw, spill_dir=tmp_path, **kw)
+    A_first = np.array(first.A)
+    second = estimate_recording(raw, spill_dir=tmp_path, window=1.0, progress=False, t_max=12.0)
+    folders = sorted(p.name for p in tmp_path.iterdir())
+    assert len(folders) == 2 and all(f.startswith("ecogsteer-spill-") for f in folders)
+    assert first.A.filename != second.A.filename
+    np.testing.assert_array_equal(first.A, A_first)  # the second run did not touch the first's files
+
+    def fail(*args, **kwargs):
+        raise RuntimeError("assembly failed")
+
+    monkeypatch.setattr(E, "as_estimation_result", fail)
+    with pytest.raises(RuntimeError, match="assembly failed"):
+        estimate_recording(raw, spill_dir=tmp_path, **kw)
+    assert sorted(p.name for p in tmp_path.iterdir()) == folders  # the failed run's folder is gone
+
+
+def test_spill_dir_that_cannot_be_made_is_named(raw, tmp_path):
+    from ecogsteer.errors import OutputError
+
+    (tmp_path / "file").write_text("not a folder")
+    with pytest.raises(OutputError, match="spill_dir .*file"):
+        estimate_recording(raw, spill_dir=tmp_path / "file" / "sub", window=0.5, progress=False, t_max=5.0)

@@ -31,7 +31,7 @@ from ..estimation.profile import DEFAULT_ALPHA_MAX
 from ..estimation.wavelet import WAVELET_MEMORY
 from ..estimation.window import (BRANCH_RULES, DEFAULT_LAM_SCALE, QUALITY_FLAGS, QualityThresholds, _frozen,
                                  flag_names, lag2_weight, quality_flags, resolve_branches)
-from ..errors import RecordingError
+from ..errors import OutputError, RecordingError
 from ..io.recording import Recording, read_recording
 from ..io.windows import DEFAULT_HISTORY
 
@@ -322,11 +322,13 @@ def estimate_recording(path_or_recording, *, window: float = 1.0, step: float | 
         See :func:`ecogsteer.pipeline.batch.estimate_windows`.
     spill_dir : path-like, optional
         For recordings longer than memory: the per-window results are written
-        to this folder as they are fitted, and the large arrays of the result
-        (``A``, ``A_plus_diag_alpha``, the modes, …) are read-only memory maps
-        of files there, valid while the folder exists;
-        :func:`write_estimates` copies them into ``estimates.npz`` without
-        reading them into memory.  ``ecogsteer estimate`` always does this.
+        as they are fitted into a new folder ``ecogsteer-spill-*`` inside this
+        one (made if needed; one per run, so that runs never share files), and
+        the large arrays of the result (``A``, ``A_plus_diag_alpha``, the
+        modes, …) are read-only memory maps of files there, valid while it
+        exists (remove it when done); :func:`write_estimates` copies them into
+        ``estimates.npz`` without reading them into memory.  A run that fails
+        removes its folder.  ``ecogsteer estimate`` always does this.
 
     Returns
     -------
@@ -355,26 +357,48 @@ def estimate_recording(path_or_recording, *, window: float = 1.0, step: float | 
     used, job, _ = prepare_job(rec, window=window, step=step, history=history,
                                preprocessing=Preprocessing() if preprocessing is None else preprocessing,
                                fit_kwargs=fit_kwargs, t_min=t_min, t_max=t_max)
-    est = estimate_windows(used, job, cache_dir=cache_dir, chunk_windows=chunk_windows, parallel=parallel,
-                           scheduler=scheduler, workers=workers, progress=progress, desc=rec.name,
-                           spill_dir=spill_dir)
-    if memory is None:  # the estimator's default, as fit_window resolves it
-        memory = None if estimator == "profile" else WAVELET_MEMORY
-    th = QualityThresholds() if thresholds is None else thresholds
-    settings = {"estimator": estimator, "memory": None if memory == "full" else memory, "alpha_max": alpha_max,
-                "window": float(window),
-                "step": float(window if step is None else step), "history": history,
-                "history_samples": job.plan.n_hist, "t_min": t_min,
-                "t_max": t_max, "unknown_inputs": bool(unknown_inputs),
-                "lam": (None if lam is None else float(lam)) if unknown_inputs else None,
-                "lam_rule": (("absolute" if lam is not None else f"scale-free: {lam_scale:g} x robust residual SD")
-                             if unknown_inputs else None),
-                "lam_scale": float(lam_scale) if unknown_inputs and lam is None else None,
-                "ci_level": 0.95 if ci else None, "mode_level": 0.95,
-                "holdout": float(holdout), "quality_thresholds": asdict(th),
-                "branch_rule": "continuity: median of up to 2 unambiguous windows on each side within 10 windows"}
-    return as_estimation_result(est, used, job, settings, thresholds=th, consume=True,
-                                workers=1 if parallel == "serial" else workers)
+    run_dir = _spill_folder(spill_dir)
+    try:
+        est = estimate_windows(used, job, cache_dir=cache_dir, chunk_windows=chunk_windows, parallel=parallel,
+                               scheduler=scheduler, workers=workers, progress=progress, desc=rec.name,
+                               spill_dir=run_dir)
+        if memory is None:  # the estimator's default, as fit_window resolves it
+            memory = None if estimator == "profile" else WAVELET_MEMORY
+        th = QualityThresholds() if thresholds is None else thresholds
+        settings = {"estimator": estimator, "memory": None if memory == "full" else memory, "alpha_max": alpha_max,
+                    "window": float(window),
+                    "step": float(window if step is None else step), "history": history,
+                    "history_samples": job.plan.n_hist, "t_min": t_min,
+                    "t_max": t_max, "unknown_inputs": bool(unknown_inputs),
+                    "lam": (None if lam is None else float(lam)) if unknown_inputs else None,
+                    "lam_rule": (("absolute" if lam is not None else f"scale-free: {lam_scale:g} x robust residual SD")
+                                 if unknown_inputs else None),
+                    "lam_scale": float(lam_scale) if unknown_inputs and lam is None else None,
+                    "ci_level": 0.95 if ci else None, "mode_level": 0.95,
+                    "holdout": float(holdout), "quality_thresholds": asdict(th),
+                    "branch_rule": "continuity: median of up to 2 unambiguous windows on each side within 10 windows"}
+        return as_estimation_result(est, used, job, settings, thresholds=th, consume=True,
+                                    workers=1 if parallel == "serial" else workers)
+    except BaseException:
+        if run_dir is not None:  # nothing half-written is left behind
+            import shutil
+
+            shutil.rmtree(run_dir, ignore_errors=True)
+        raise
+
+
+def _spill_folder(spill_dir) -> Path | None:
+    """A new folder for one run's spilled results inside ``spill_dir`` (made if needed), or None."""
+    if spill_dir is None:
+        return None
+    import tempfile
+
+    base = Path(spill_dir)
+    try:
+        base.mkdir(parents=True, exist_ok=True)
+        return Path(tempfile.mkdtemp(prefix="ecogsteer-spill-", dir=base))
+    except OSError as exc:
+        raise OutputError(f"spill_dir {base}: cannot make a folder there ({exc.strerror or exc})") from None
 
 
 def _mode_rows(est: dict, choice: np.ndarray):

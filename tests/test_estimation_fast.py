@@ -293,3 +293,32 @@ def test_estimation_entry_points_run_on_one_blas_thread():
         outside = {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
         fit_window(_walk(200, 3, 1), holdout=0)
     assert outside == {2} and seen == [{1}]
+
+
+def test_blas_limit_sees_libraries_loaded_after_its_controller(monkeypatch):
+    # the cached controller is remade once a module has been imported since (it may have loaded a BLAS)
+    import sys
+    import types
+
+    from threadpoolctl import threadpool_info, threadpool_limits
+
+    from ecogsteer.core import _threads
+
+    def blas_threads():
+        return {i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"}
+
+    blas_threads()  # any import threadpoolctl makes on first use, before the count starts
+    monkeypatch.setattr(_threads, "_CONTROLLER", [])
+    with threadpool_limits(2, user_api="blas"):
+        with _threads.blas_limit(1):
+            inside = blas_threads()
+        first = _threads._CONTROLLER[0][1]
+        with _threads.blas_limit(1):
+            pass
+        assert _threads._CONTROLLER[0][1] is first  # reused while nothing was imported
+        monkeypatch.setitem(sys.modules, "ecogsteer_test_new_module", types.ModuleType("ecogsteer_test_new_module"))
+        with _threads.blas_limit(1):
+            again = blas_threads()
+        assert _threads._CONTROLLER[0][1] is not first  # remade after an import
+        after = blas_threads()
+    assert inside == {1} and again == {1} and after == {2}

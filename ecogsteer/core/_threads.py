@@ -18,14 +18,19 @@ def blas_limit(limits: int = 1):
     small or batched, and extra BLAS threads only add hand-offs (on the 2-core
     benchmark machine one 128-channel window fit ran several times slower
     with OpenBLAS's default of two threads).  threadpoolctl's
-    ``ThreadpoolController`` is made once (scanning the loaded libraries costs
-    ~1.5 ms) and reused: a limit then costs ~20 µs.
+    ``ThreadpoolController`` (scanning the loaded libraries costs ~1.5 ms)
+    is reused while no module has been imported since it was made (a new
+    module may have loaded another BLAS, e.g. SciPy's own OpenBLAS): a limit
+    then costs ~20 µs.
     """
-    if not _CONTROLLER:
+    import sys
+
+    if not _CONTROLLER or _CONTROLLER[0][0] != len(sys.modules):
         from threadpoolctl import ThreadpoolController
 
-        _CONTROLLER.append(ThreadpoolController())
-    return _CONTROLLER[0].limit(limits=limits, user_api="blas")
+        ctl = ThreadpoolController()
+        _CONTROLLER[:] = [(len(sys.modules), ctl)]  # counted after the imports it made
+    return _CONTROLLER[0][1].limit(limits=limits, user_api="blas")
 
 
 def one_blas_thread(fn):

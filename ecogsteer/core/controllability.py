@@ -41,6 +41,7 @@ from ..errors import ControlError, DivergenceError
 from .fractional import as_orders
 from .model import DTLFON, MemoryLoop, _network_of_loop, as_loop, as_matrix, as_memory, as_network, as_target, propagate
 from .reachability import gramian, transition_matrices
+from ._threads import blas_limit
 
 __all__ = [
     "ControlError",
@@ -511,8 +512,6 @@ def steering_energies(model, A=None, *, x0, xd, horizon: int, memory=None, targe
     >>> df[["inputs", "verified"]].values.tolist()
     [['0', True], ['1', True]]
     """
-    from threadpoolctl import threadpool_limits
-
     net = _network(model, A)
     n = net.n
     T = _horizon(horizon)
@@ -523,7 +522,7 @@ def steering_energies(model, A=None, *, x0, xd, horizon: int, memory=None, targe
     sets = [(i,) for i in range(n)] if input_sets is None else [tuple(_electrodes(s, n, "input_sets"))
                                                                   for s in input_sets]
     rows = []
-    with threadpool_limits(1, user_api="blas"):
+    with blas_limit(1):
         amp = _amplification(net, T)
         for S in sets:
             sub = DTLFON(net.alpha, net.A, np.eye(n)[:, list(S)])
@@ -1118,14 +1117,12 @@ def time_resolved_control(alpha, A, *, sfreq: float, horizon_seconds: float, tar
 
 def _map_chunk(al, AA, X, job, tick):
     """Worker: average controllability and (optionally) both energies for a chunk of windows."""
-    from threadpoolctl import threadpool_limits
-
     T, J, idx, tgt, xd, rtol = job["T"], job["J"], job["idx"], job["tgt"], job["xd"], job["rtol"]
     n = al.shape[1]
     B = np.eye(n)[:, idx]
     ac = np.empty(al.shape)
     to, fr, diverged = [], [], []
-    with threadpool_limits(1, user_api="blas"):
+    with blas_limit(1):
         if X is not None:
             target_net = DTLFON(tgt[0], tgt[1], B)
             amp_target = _amplification(target_net, T)

@@ -32,7 +32,7 @@ import numpy as np
 from scipy import linalg
 
 from ._engine import _memory_weights, run_loop
-from ._threads import one_blas_thread
+from ._threads import blas_limit, one_blas_thread
 from .fractional import as_orders, gl_weights
 from .._validate import as_memory as _as_memory, as_sfreq
 from .._validate import frozen as _frozen
@@ -842,10 +842,8 @@ def stability_long_memory(alpha, A=None, n_points: int = 4096, margin: float = 1
     sfreq = as_sfreq(sfreq, optional=True)
     if n == 0:
         return StabilityReport("long_memory_argument_principle", True, 0.0, "empty network")
-    from threadpoolctl import threadpool_limits
-
     # batches of small determinants and solves: extra BLAS threads only contend (9 s vs 1.3 s at n = 128)
-    with threadpool_limits(limits=1, user_api="blas"):
+    with blas_limit(1):
         n_unstable, winding, min_abs, min_rel, resolved, n_grid, margin_details = _long_memory_zeros(
             a, A, n_points, locate, sfreq)
     # M(1) singular: a zero at the branch point z = 1 (counted zeros: |1 − 1/z| >= ρ, see branch_cutoff)

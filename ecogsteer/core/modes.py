@@ -65,6 +65,7 @@ from scipy import linalg
 
 from .fractional import as_orders
 from .model import _CUTOFF_RTOL, BRANCH_RTOL, DTLFON, MemoryLoop, as_matrix, branch_cutoff, refine_phase
+from ._threads import blas_limit
 
 __all__ = ["FractionalModes", "fractional_modes", "mode_matrix", "count_zeros"]
 
@@ -224,10 +225,8 @@ def fractional_modes(model, A=None) -> FractionalModes:
     >>> bool(np.all(modes.residuals < 1e-10))
     True
     """
-    from threadpoolctl import threadpool_limits
-
     alpha, A = _network(model, A)
-    with threadpool_limits(1, user_api="blas"):    # thousands of small factorisations
+    with blas_limit(1):    # thousands of small factorisations
         return _modes(alpha, A)
 
 

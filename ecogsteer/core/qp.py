@@ -37,6 +37,7 @@ from scipy.linalg import blas
 
 from .model import MemoryLoop, MemoryTerm, as_loop, as_memory, propagate
 from .fractional import causal_convolve, gl_weights
+from ._threads import blas_limit
 
 __all__ = ["QPResult", "solve_energy_qp"]
 
@@ -539,9 +540,7 @@ def _solve_condensed(plant: MemoryLoop, x0, xd, T, u_max, x_max, verbose):
     ``None`` (the caller then uses the sparse formulation).
     """
 
-    from threadpoolctl import threadpool_limits
-
-    with threadpool_limits(limits=1, user_api="blas"):   # small products and one-off BLAS-3: one thread
+    with blas_limit(1):   # small products and one-off BLAS-3: one thread
         return _solve_condensed_work(plant, x0, xd, T, u_max, x_max, verbose)
 
 

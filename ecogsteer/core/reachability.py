@@ -39,7 +39,7 @@ from scipy import linalg
 from scipy.linalg import blas
 
 from ..errors import DivergenceError
-from ._threads import one_blas_thread
+from ._threads import blas_limit, one_blas_thread
 from .model import MemoryLoop, _network_of_loop, as_loop, as_network, propagate
 
 __all__ = [
@@ -693,7 +693,9 @@ class _Prestabilised:
                     else propagate(self.loop, x0s, horizon=T, memory=self.J))
         c = self.offset(free[:T])
         b = targets - free[T]
-        with _one_blas_thread():
+        # the PCG loop is made of small products: extra BLAS threads only add hand-offs (and under
+        # load on a shared 2-core machine they made the n = 32, T = 600 solve 10x slower)
+        with blas_limit(1):
             w, it, optimality = _pcg(self.Mop, c, self.particular(b), self.project, self.prec, tol,
                                      200 + 10 * n if maxiter is None else maxiter)
         start = np.zeros((n, k)) if x0s is None else x0s
@@ -708,14 +710,6 @@ class _Prestabilised:
         u_tilde = w + self.offset(x[:T])
         u = w - np.matmul(self.L, x[:T])
         return w, x, u_tilde, u, it, optimality
-
-
-def _one_blas_thread():
-    # the PCG loop is made of small products: extra BLAS threads only add hand-offs (and under
-    # load on a shared 2-core machine they made the n = 32, T = 600 solve 10x slower)
-    from threadpoolctl import threadpool_limits
-
-    return threadpool_limits(limits=1, user_api="blas")
 
 
 def _pcg(Mop, c, w0, project, prec, tol, maxiter):

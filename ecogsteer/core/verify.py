@@ -71,6 +71,7 @@ import numpy as np
 from ..errors import DivergenceError
 from .fractional import as_orders, gl_weights
 from .model import DTLFON, MemoryLoop, MemoryTerm, as_memory, as_network, propagate  # noqa: F401 (DTLFON: doctests)
+from ._threads import blas_limit
 
 __all__ = [
     "DDTrajectory",
@@ -440,12 +441,10 @@ def amplification(model, horizon: int, *, L=None, memory=None, probes: int = _PR
     m = V.shape[1]
     scales = (1.0, 1e-290)  # a probe that overflows is rerun from a tiny start (a linear loop)
     X = None
-    from threadpoolctl import threadpool_limits
-
     for sc in scales:
         try:
             if L is None:
-                with threadpool_limits(limits=1, user_api="blas"):  # narrow products: threads only cost
+                with blas_limit(1):  # narrow products: threads only cost
                     X = propagate(loop, V * sc, horizon=T)
             else:
                 X = _probes_feedback(loop, V * sc, np.asarray(L, float), T)

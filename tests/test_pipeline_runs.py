@@ -32,9 +32,22 @@ def rrd_rows(path):
     return reader.store().schema().entity_paths(), rows
 
 
-def test_demo_pipeline(tmp_path):
+def test_demo_pipeline(tmp_path, monkeypatch):
+    from ecogsteer.pipeline import estimate as E
+
+    spilled = []
+    real = E.estimate_recording
+
+    def spy(*args, **kwargs):  # the run keeps the windows' results on disk (bounded memory)
+        res = real(*args, **kwargs)
+        spilled.append((kwargs.get("spill_dir"), isinstance(res.A, np.memmap) and str(res.A.filename)))
+        return res
+
+    monkeypatch.setattr(E, "estimate_recording", spy)
     out = tmp_path / "demo"
     run = run_pipeline(ROOT / "pipelines" / "demo.toml", out, progress=False)
+    assert len(spilled) == 1 and spilled[0][0] is not None and str(spilled[0][0]) in spilled[0][1]
+    assert not [q for q in out.rglob("*") if q.name.startswith(".windows-")]  # removed before publishing
     assert (out / "report.html").is_file() and (out / "recording.rrd").is_file()
     with np.load(out / "estimates.npz", allow_pickle=False) as z:
         assert z["alpha"].shape == (120, 6) and z["A"].shape == (120, 6, 6)

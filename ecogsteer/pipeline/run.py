@@ -29,6 +29,8 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
+import tempfile
 import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
@@ -122,13 +124,14 @@ def _preprocessing(spec):
 
 
 def _estimate_recordings(p: Pipeline, recordings, out: Path, *, parallel, scheduler, workers, progress,
-                         use_cache, rerun=None, stage_dir: Path | None = None) -> dict:
+                         use_cache, rerun=None, stage_dir: Path | None = None, spill_dir=None) -> dict:
     """The estimate and select stages, for every recording.
 
     Returns ``{name: {"run", "recording", "estimates", "selected"}}``; writes
     ``estimates.npz``, ``windows.csv`` and ``estimation.json`` to ``stage_dir``
     (one recording) or ``stage_dir/<name>/`` (a cohort); the cache lives in
-    ``out/.cache/<name>/``.
+    ``out/.cache/<name>/``.  With ``spill_dir``, the large arrays of every
+    recording's result are memory maps of files there (valid while it exists).
     """
     from ..estimation.selection import select_models
     from ..viz import rerun as rrv
@@ -145,7 +148,7 @@ def _estimate_recordings(p: Pipeline, recordings, out: Path, *, parallel, schedu
             preprocessing=_preprocessing(p.preprocess), t_min=spec.t_min, t_max=spec.t_max,
             estimator=e.estimator, progress=progress, parallel=parallel, scheduler=scheduler, workers=workers,
             cache_dir=confine(out, ".cache", name) if use_cache else None, chunk_windows=p.cohort.chunk_windows,
-            **fit)
+            spill_dir=spill_dir, **fit)
         stage_dir = out if stage_dir is None else stage_dir
         files = write_estimates(stage_dir if len(recordings) == 1 else confine(stage_dir, name), result)
         selected = sensitivity = None
@@ -420,9 +423,15 @@ def run_pipeline(p: Pipeline | str | os.PathLike, out, *, rerun: str | None = No
     rrv.preflight(mode, url=url if mode == "connect" else None)  # unreachable viewer, no display: fail now
     _check_sizes_before_data(p)
     with output_lock(out, f"ecogsteer run {p.name}"), ResultSet(out, "run") as rs:
-        return _run(p, out, rs.staging, mode=mode, url=url, parallel=parallel, scheduler=scheduler,
-                    workers=workers, want_report=want_report, want_pdf=want_pdf, bids_root=bids_root,
-                    progress=progress, use_cache=use_cache)
+        # the windows' results go to disk as they are fitted, so that a recording longer than memory
+        # is estimated in bounded memory (estimate_recording's spill_dir); hidden: not part of the set
+        spill = Path(tempfile.mkdtemp(prefix=".windows-", dir=rs.staging))
+        try:
+            return _run(p, out, rs.staging, mode=mode, url=url, parallel=parallel, scheduler=scheduler,
+                        workers=workers, want_report=want_report, want_pdf=want_pdf, bids_root=bids_root,
+                        progress=progress, use_cache=use_cache, spill_dir=spill)
+        finally:
+            shutil.rmtree(spill, ignore_errors=True)
 
 
 def _steer_dims(spec, recordings) -> list[tuple[int, int]]:
@@ -463,8 +472,11 @@ def _check_steering_sizes(p: Pipeline, recordings) -> None:
 
 
 def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, scheduler, workers, want_report,
-         want_pdf, bids_root, progress, use_cache) -> dict:
-    """The stages of :func:`run_pipeline`, writing into the staging folder ``stage_dir`` of ``out``."""
+         want_pdf, bids_root, progress, use_cache, spill_dir=None) -> dict:
+    """The stages of :func:`run_pipeline`, writing into the staging folder ``stage_dir`` of ``out``.
+
+    ``spill_dir``: where the per-window results are kept on disk while the run lasts.
+    """
     from ..core.design import steer
     from ..io.results import write_steering
     from ..viz import rerun as rrv
@@ -523,7 +535,8 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
                 est_results = _estimate_recordings(
                     p, recordings, out, parallel=parallel or p.cohort.parallel,
                     scheduler=scheduler or p.cohort.scheduler, workers=workers or p.cohort.workers,
-                    progress=progress, use_cache=use_cache, rerun=rec_stream, stage_dir=stage_dir)
+                    progress=progress, use_cache=use_cache, rerun=rec_stream, stage_dir=stage_dir,
+                    spill_dir=spill_dir)
             for name, er in est_results.items():
                 run["recordings"][name] = er["run"]
                 run["files"] += er["run"]["files"]

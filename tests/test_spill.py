@@ -193,3 +193,20 @@ def test_spill_dir_that_cannot_be_made_is_named(raw, tmp_path):
     (tmp_path / "file").write_text("not a folder")
     with pytest.raises(OutputError, match="spill_dir .*file"):
         estimate_recording(raw, spill_dir=tmp_path / "file" / "sub", window=0.5, progress=False, t_max=5.0)
+
+
+def _estimate_in_a_daemon(raw):
+    res = estimate_recording(raw, window=0.5, chunk_windows=7, progress=False, history=0.5, parallel="auto",
+                             workers=2)
+    return np.asarray(res.reed_radius)
+
+
+def test_estimate_inside_a_daemonic_pool_worker_runs_serially(raw, monkeypatch):
+    # a pool's worker may not start processes: the verdicts then run in it, with the same numbers
+    import multiprocessing as mp
+
+    monkeypatch.setattr(E, "_VERDICTS_PER_PROCESS", 1)  # inherited by the forked worker
+    with mp.get_context("fork").Pool(1) as pool:
+        got = pool.apply(_estimate_in_a_daemon, (raw,))
+    ref = estimate_recording(raw, window=0.5, chunk_windows=7, progress=False, history=0.5, parallel="serial")
+    np.testing.assert_array_equal(got, ref.reed_radius)

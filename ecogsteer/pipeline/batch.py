@@ -401,8 +401,9 @@ def estimate_windows(recording, job: WindowJob, *, cache_dir=None, chunk_windows
     parallel : {"serial", "dask", "processes", "auto"}
         ``"processes"``: ``workers`` forked processes (:func:`_run_processes`).
         ``"auto"``: Dask on ``scheduler`` if one is given; else processes when
-        ``workers > 1`` and at least :data:`AUTO_DASK_WINDOWS` windows remain
-        to be fitted; else serial.
+        ``workers > 1``, at least :data:`AUTO_DASK_WINDOWS` windows remain
+        to be fitted and this process may start processes (it is not a
+        daemonic pool worker); else serial.
     scheduler : str, optional
         Address of an existing Dask scheduler; otherwise a ``LocalCluster`` of
         ``workers`` single-threaded processes is started for this call.
@@ -465,8 +466,8 @@ def estimate_windows(recording, job: WindowJob, *, cache_dir=None, chunk_windows
         raise ValueError(f'parallel must be "serial", "dask", "processes" or "auto", got {parallel!r}')
     if parallel == "auto":
         n_todo = sum(chunks[c][1] - chunks[c][0] for c in todo)
-        parallel = ("dask" if scheduler else "processes" if int(workers) > 1 and n_todo >= AUTO_DASK_WINDOWS
-                    else "serial")
+        parallel = ("dask" if scheduler else "processes" if (int(workers) > 1 and n_todo >= AUTO_DASK_WINDOWS
+                                                             and can_start_processes()) else "serial")
     try:
         if todo and parallel == "dask":
             _run_dask(recording, job, chunks, todo, done, scheduler, workers)
@@ -490,6 +491,13 @@ def _process_init(recording, job):
 def _process_chunk(i0, i1):
     recording, job = _WORKER_STATE["args"]
     return fit_chunk(recording, job, i0, i1)
+
+
+def can_start_processes() -> bool:
+    """Whether this process may start worker processes (a daemonic one, e.g. a pool's worker, may not)."""
+    import multiprocessing as mp
+
+    return not mp.current_process().daemon
 
 
 def process_pool(workers: int, **kwargs):

@@ -505,7 +505,7 @@ def as_estimation_result(est: dict, recording: Recording, job, settings: dict,
     problem per window, which holds the GIL: threads would not run them side
     by side).
     """
-    from .batch import MAX_CHANNELS_PER_WINDOW_STABILITY, process_pool, two_modes
+    from .batch import MAX_CHANNELS_PER_WINDOW_STABILITY, can_start_processes, process_pool, two_modes
     from ..core.model import stability_long_memory
 
     has_ci = not np.all(np.isnan(est["alpha_ci"]))
@@ -523,7 +523,7 @@ def as_estimation_result(est: dict, recording: Recording, job, settings: dict,
 
     def verdicts(ws, A_ws):  # the stability verdicts of windows ws for their chosen modes
         parts = min(int(workers), len(ws) // _VERDICTS_PER_PROCESS)
-        if parts > 1:
+        if parts > 1 and can_start_processes():
             if not pool:
                 pool.append(process_pool(workers))
             split = np.array_split(np.arange(len(ws)), parts)

@@ -150,6 +150,7 @@ def test_reed_radii_of_resolved_windows_on_worker_processes(raw, tmp_path, monke
     from ecogsteer.pipeline import batch
 
     monkeypatch.setattr(E, "_VERDICTS_PER_PROCESS", 1)
+    monkeypatch.setattr(E, "_DISK_BLOCK", 5 * 3 * 3 * 8)  # five windows of 3 channels per block
     pools = []
     make = batch.process_pool
     monkeypatch.setattr(batch, "process_pool", lambda workers, **k: pools.append(workers) or make(workers, **k))

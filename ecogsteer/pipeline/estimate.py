@@ -501,7 +501,7 @@ def as_estimation_result(est: dict, recording: Recording, job, settings: dict,
     :func:`~ecogsteer.pipeline.batch.fit_chunk`) for the chosen modes, and sets the quality flags.
     ``consume``: ``est`` is not used afterwards, so its ``A`` is resolved in
     place (one copy of the ``(W, n, n)`` array less).  ``workers``: processes
-    for the Reed radii of the windows whose rows changed (an eigenvalue
+    for the Reed radii of the windows with a second mode (an eigenvalue
     problem per window, which holds the GIL: threads would not run them side
     by side).
     """
@@ -543,7 +543,9 @@ def as_estimation_result(est: dict, recording: Recording, job, settings: dict,
             A = _resolved_A(est, choice, copy=not consume)
             A_plus = A.copy()  # A + diag α, without a (W, n, n) temporary
             A_plus[:, np.arange(n), np.arange(n)] += alpha
-            verdicts(need, A[need])
+            block = max(1, _DISK_BLOCK // max(1, n * n * 8))  # copies of A[need] a block at a time
+            for i in range(0, need.size, block):
+                verdicts(need[i : i + block], A[need[i : i + block]])
     finally:
         for p in pool:
             p.shutdown()

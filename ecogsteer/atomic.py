@@ -417,6 +417,24 @@ class ResultSet:
             self.discard()
         return False
 
+    @contextmanager
+    def scratch(self, prefix: str):
+        """A new hidden folder in the staging folder for working files, removed when the block ends.
+
+        Hidden (its name starts with ``prefix``, which must start with a dot),
+        so it is never part of the published set, whatever the block does.
+        """
+        if not prefix.startswith("."):
+            raise ValueError(f"scratch: prefix must start with '.', got {prefix!r}")
+        try:
+            folder = Path(tempfile.mkdtemp(prefix=prefix, dir=self.staging))
+        except OSError as exc:
+            raise _out_error(self.out, exc) from None
+        try:
+            yield folder
+        finally:
+            shutil.rmtree(folder, ignore_errors=True)
+
     def discard(self) -> None:
         """Remove the staging folder, unless the set was committed (then the next command completes it)."""
         if self.staging is not None and not self._committed:

@@ -124,15 +124,10 @@ def _cmd_estimate(args) -> int:
         raise SelectionError(f"--export-problem needs a seizure onset, but {Path(args.recording).name} has "
                              "none (no annotation or BIDS event): pass --onset SECONDS")
     pre, ictal = _point_or_range(args.pre, "--pre"), _point_or_range(args.ictal, "--ictal")
-    import tempfile
-
-    from .io.bids import remove_tree
-
     with output_lock(args.out, "ecogsteer estimate") as out, ResultSet(out, "estimate") as rs:
         # the windows' results go to disk as they are fitted (hidden: not part of the set), so that a
         # recording longer than memory is estimated in bounded memory; an error leaves nothing behind
-        spill = Path(tempfile.mkdtemp(prefix=".windows-", dir=rs.staging))
-        try:
+        with rs.scratch(".windows-") as spill:
             result = _estimate(args, recording, args.memory, spill_dir=spill)
             if args.export_problem:  # select before writing
                 import warnings
@@ -144,17 +139,12 @@ def _cmd_estimate(args) -> int:
                 from .io.bids import bids_entities, write_estimate_derivatives
 
                 ent = bids_entities(args.recording, subject=args.subject, session=args.session)
-                flat = Path(tempfile.mkdtemp(prefix=".flat-", dir=rs.staging))  # hidden: not part of the set
-                try:
+                with rs.scratch(".flat-") as flat:
                     staged = write_estimate_derivatives(rs.staging, ent, write_estimates(flat, result))
-                finally:
-                    remove_tree(flat)
                 staged = {"estimates": staged["estimates"]}
             else:
                 staged = write_estimates(rs.staging, result)
             summary = _estimate_summary(args, result)
-        finally:
-            remove_tree(spill)
     files = {k: Path(args.out) / v.relative_to(rs.staging) for k, v in staged.items()}
     if args.export_problem:
         with warnings.catch_warnings():

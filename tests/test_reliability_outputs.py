@@ -451,3 +451,23 @@ def test_read_only_out_is_one_line(tmp_path, capsys):
     (tmp_path / "file").write_text("x")
     one_error_line(*cli(["steer", tmp_path / "p.toml", "--out", tmp_path / "file"], capsys)[:2],
                    "exists and is not a folder")
+
+
+def test_result_set_scratch_folder_is_hidden_and_removed(tmp_path):
+    out = tmp_path / "out"
+    out.mkdir()
+    with ResultSet(out, "test") as rs:
+        with rs.scratch(".work-") as work:
+            (work / "big.npy").write_bytes(b"x")
+            (rs.staging / "kept.txt").write_text("kept")
+            assert work.parent == rs.staging and work.name.startswith(".work-")
+            assert rs.staged() == ["kept.txt"]  # the scratch folder is not part of the set
+        assert not work.exists()
+        with pytest.raises(RuntimeError):
+            with rs.scratch(".work-") as work2:
+                raise RuntimeError("failed inside")
+        assert not work2.exists()
+        with pytest.raises(ValueError, match="must start with '.'"):
+            with rs.scratch("visible-"):
+                pass
+    assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == ["kept.txt", "manifest.json"]

@@ -28,7 +28,6 @@ from __future__ import annotations
 import csv
 import io
 import re
-import shutil
 from pathlib import Path
 
 from .. import __version__
@@ -140,8 +139,3 @@ def write_steering_derivatives(root, entities: dict, files: dict, problem: str) 
         src = Path(files[key])
         out[key] = atomic_write_bytes(derivative_path(root, entities, suffix, ext), src.read_bytes())
     return out
-
-
-def remove_tree(path) -> None:
-    """Remove a staging folder (used by the CLI after placing its files)."""
-    shutil.rmtree(path, ignore_errors=True)

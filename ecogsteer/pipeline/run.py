@@ -29,8 +29,6 @@ from __future__ import annotations
 
 import logging
 import os
-import shutil
-import tempfile
 import time
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass
@@ -425,13 +423,10 @@ def run_pipeline(p: Pipeline | str | os.PathLike, out, *, rerun: str | None = No
     with output_lock(out, f"ecogsteer run {p.name}"), ResultSet(out, "run") as rs:
         # the windows' results go to disk as they are fitted, so that a recording longer than memory
         # is estimated in bounded memory (estimate_recording's spill_dir); hidden: not part of the set
-        spill = Path(tempfile.mkdtemp(prefix=".windows-", dir=rs.staging))
-        try:
+        with rs.scratch(".windows-") as spill:
             return _run(p, out, rs.staging, mode=mode, url=url, parallel=parallel, scheduler=scheduler,
                         workers=workers, want_report=want_report, want_pdf=want_pdf, bids_root=bids_root,
                         progress=progress, use_cache=use_cache, spill_dir=spill)
-        finally:
-            shutil.rmtree(spill, ignore_errors=True)
 
 
 def _steer_dims(spec, recordings) -> list[tuple[int, int]]:

@@ -257,7 +257,7 @@ def _smaps_rollup(pid: int) -> dict | None:
         return None
 
 
-def _tree_rss(proc) -> tuple[int, int, int]:
+def _tree_memory(proc) -> tuple[int, int, int]:
     """Memory of the process tree: ``(Σ PSS, Σ PSS of anonymous pages, Σ RSS)`` in bytes.
 
     PSS (proportional set size) counts a page shared by k processes as 1/k
@@ -302,7 +302,7 @@ def cli_estimate(path, estimator, extra=()):
     proc = psutil.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
     peak = peak_anon = peak_rss = 0
     while proc.poll() is None:
-        pss, anon, rss = _tree_rss(proc)
+        pss, anon, rss = _tree_memory(proc)
         peak, peak_anon, peak_rss = max(peak, pss), max(peak_anon, anon), max(peak_rss, rss)
         time.sleep(0.2)
     dt = time.perf_counter() - t

@@ -165,6 +165,41 @@ def bench_profile(say):
                 f"load average {os.getloadavg()[0]:.1f}")]
 
 
+def bench_coupling(say):
+    """Issue 20: the default estimator with the new coupling against least squares, n = 128, K = 512, 1 thread.
+
+    Interleaved runs of the two on the same window (512 samples and 512 of history): the default
+    (``coupling="auto"``: the uncoupled profile, the forward validation of the ridge path, α profiled under
+    the penalty, the held-out skill against four predictors) and least squares (``coupling="ls"``) with the same
+    held-out skill; and the same pair without the held-out part (the coupling's own cost).
+    """
+    x = np.random.default_rng(7).standard_normal((1024, 128)).cumsum(axis=0)
+    hist, win = x[:512], x[512:]
+    times = {k: [] for k in ("auto", "ls", "auto0", "ls0")}
+    kw = {"auto": dict(coupling="auto"), "ls": dict(coupling="ls"),
+          "auto0": dict(coupling="auto", holdout=0), "ls0": dict(coupling="ls", holdout=0)}
+    with threadpool_limits(1):
+        for k in kw:
+            fit_window(win, history=hist, **kw[k])  # warm-up
+        for _ in range(9):
+            for k in kw:
+                t = time.perf_counter()
+                fit_window(win, history=hist, **kw[k])
+                times[k].append(time.perf_counter() - t)
+    med = {k: float(np.median(v)) for k, v in times.items()}
+    r, r0 = med["auto"] / med["ls"], med["auto0"] / med["ls0"]
+    say(f"[estimation] default estimator n=128, K=512 (1 thread): auto {med['auto'] * 1e3:.1f} ms, least squares "
+        f"{med['ls'] * 1e3:.1f} ms ({r:.2f}x); without the held-out skill {med['auto0'] * 1e3:.1f} vs "
+        f"{med['ls0'] * 1e3:.1f} ms ({r0:.2f}x)")
+    return [Row("default estimator with the new coupling, n=128, K=512 (issue 20)", med["ls"], med["auto"],
+                "≤ 1.3 × the least-squares profile fit", r <= 1.3,
+                f"medians of 9 interleaved runs, 1 thread: auto {_fmt_spread(np.array(times['auto']))}, least squares "
+                f"{_fmt_spread(np.array(times['ls']))} (both with the held-out skill against persistence, linear "
+                f"extrapolation, the uncoupled model and a ridge VAR(1)); without the held-out part "
+                f"{med['auto0'] * 1e3:.0f} vs {med['ls0'] * 1e3:.0f} ms ({r0:.2f}x); load average "
+                f"{os.getloadavg()[0]:.1f}")]
+
+
 # --------------------------------------------------------------------------- target 3
 
 
@@ -485,7 +520,7 @@ def run(verbose=True, quick=None):
     if quick is None:
         quick = "--quick" in sys.argv or os.environ.get("ECOGSTEER_BENCH_QUICK", "") not in ("", "0")
     say = print if verbose else (lambda *a, **k: None)
-    return bench_unknown_inputs(say) + bench_profile(say) + bench_recording(say, quick)
+    return bench_unknown_inputs(say) + bench_profile(say) + bench_coupling(say) + bench_recording(say, quick)
 
 
 if __name__ == "__main__":

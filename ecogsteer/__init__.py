@@ -9,9 +9,10 @@ used.
 recordings                :func:`read_recording`, :class:`Recording`
                           (``Recording.from_raw`` for an ``mne.io.Raw``)
 estimation                :func:`estimate`, :func:`read_estimates`,
-                          :func:`write_estimates`, :func:`fit_window`
+                          :func:`write_estimates`, :func:`fit_window` (``coupling=``),
+                          :func:`skill_summary`, :func:`predictability`
 model selection           :func:`select_models`, :func:`export_problem`
-models                    :class:`DTLFON`, :func:`simulate`, :func:`stability`,
+models                    :class:`DTLFON`, :func:`simulate`, :func:`forecast`, :func:`stability`,
                           :func:`simulate_seizure` (synthetic ECoG from two models)
 steering                  :class:`SteeringProblem`, :func:`steer`,
                           :func:`load_problem`, :func:`read_steering`
@@ -47,14 +48,14 @@ _API = {
     "read_recording": "io.recording", "Recording": "io.recording",
     "estimate": "api", "estimate_recording": "pipeline.estimate", "EstimationResult": "pipeline.estimate",
     "write_estimates": "pipeline.estimate", "read_estimates": "pipeline.exports", "fit_window": "estimation.window",
-    "WindowFit": "estimation.window",
+    "WindowFit": "estimation.window", "predictability": "pipeline.estimate", "skill_summary": "pipeline.estimate",
     # model selection
     "select_models": "estimation.selection", "select_model": "estimation.selection", "SelectedModel": "estimation.selection",
     "export_problem": "estimation.selection",
     # models
     "DTLFON": "core.model", "MemoryLoop": "core.model", "simulate": "core.model", "stability": "core.model",
     "stability_reed": "core.model", "stability_long_memory": "core.model", "as_network": "core.model",
-    "simulate_seizure": "datasets.synthetic",
+    "forecast": "core.model", "simulate_seizure": "datasets.synthetic",
     # steering
     "SteeringProblem": "core.problem", "QPConstraints": "core.problem", "load_problem": "core.problem",
     "write_problem": "core.problem", "steer": "core.design", "SteeringResult": "core.design",

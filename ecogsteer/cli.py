@@ -193,6 +193,7 @@ def _estimate(args, recording, memory_text, memory_flag: str = "--memory", spill
         unknown_inputs=args.unknown_inputs, lam=args.lam,
         lam_scale=DEFAULT_LAM_SCALE if args.lam_scale is None else args.lam_scale,
         soz=None if opened else args.soz, ci=not args.no_ci, progress=not args.no_progress, parallel="auto",
+        coupling=args.coupling,
         workers=_default_workers() if args.workers is None else _positive_workers(args.workers), spill_dir=spill_dir)
 
 
@@ -297,6 +298,10 @@ def _add_estimate_arguments(e, *, steering: bool = True) -> None:
     e.add_argument("--n-channels", type=int, default=None, metavar="N", help="use the first N good channels")
     e.add_argument("--estimator", choices=("profile", "wavelet"), default="profile",
                    help="profile likelihood (default, consistent) or Reed/Gupta's Haar wavelet slope")
+    e.add_argument("--coupling", choices=("auto", "ridge", "lasso", "uncoupled", "ls"), default=None,
+                   help="estimator of A given alpha: auto (default with --estimator profile: the ridge path from "
+                        "least squares to no coupling, penalty by forward validation), ridge, lasso, uncoupled or "
+                        "ls (least squares, Reed et al.; default with --estimator wavelet)")
     e.add_argument("--memory" if steering else "--estimate-memory", default=None,
                    help='GL lags of the estimation: "full" or an integer (default: estimator default)')
     e.add_argument("--history", default="window",

@@ -124,7 +124,7 @@ def test_profile_with_history_and_memory(memory):
     res = profile_alpha(x, memory=memory, history=hist, ci=False)
     for i in range(3):
         np.testing.assert_allclose(res.rss[i], ref_rss(x, i, res.alpha[i], memory, hist)[0], rtol=1e-9)
-    fit = fit_window(x, memory=memory, history=hist, ci=False, holdout=0)
+    fit = fit_window(x, memory=memory, history=hist, ci=False, holdout=0, coupling="ls")
     coef = np.array([ref_rss(x, i, fit.alpha[i], memory, hist)[1] for i in range(3)])
     np.testing.assert_allclose(fit.A, coef, atol=1e-9)
     assert fit.memory == memory
@@ -147,7 +147,8 @@ def test_done_when_profile_recovers_known_dtlfons():
         assert np.median(err_a[-1]) < 0.08
         np.testing.assert_allclose(fit.A_plus_diag_alpha, fit.A + np.diag(fit.alpha))
         assert fit.rel_err_var1 < 1.0 and fit.rel_err_persistence < 1.0
-        if seed == 0:  # in-sample R² from an independent residual
+        if seed == 0:  # in-sample R² from an independent residual (of the least-squares coupling)
+            fit = fit_window(x, coupling="ls")
             for i in range(5):
                 rss, _ = ref_rss(x, i, fit.alpha[i])
                 xc = x[1:, i] - x[1:, i].mean()
@@ -221,20 +222,18 @@ def test_common_average_reference_is_rank_deficient_but_finite():
 
 
 def test_holdout_errors_against_direct_computation():
+    # least squares (Reed et al.); the default coupling's errors: tests/test_coupling.py
     rng = np.random.default_rng(9)
     alpha, A = random_stable(rng, 3)
     x = simulate_white(alpha, A, 1000, rng)
-    fit = fit_window(x, holdout=0.25)
+    fit = fit_window(x, holdout=0.25, coupling="ls")
     K_tr = 750
-    tr = fit_window(x[:K_tr], ci=False, holdout=0)
+    tr = fit_window(x[:K_tr], ci=False, holdout=0, coupling="ls")
     d = np.column_stack([gl_diff(x[:, i], tr.alpha[i]) for i in range(3)])
     e_model = d[K_tr:] - x[K_tr - 1 : -1] @ tr.A.T
     e_pers = x[K_tr:] - x[K_tr - 1 : -1]
-    A_var = np.linalg.lstsq(x[: K_tr - 1], x[1:K_tr], rcond=None)[0].T
-    e_var = x[K_tr:] - x[K_tr - 1 : -1] @ A_var.T
     np.testing.assert_allclose(fit.rel_err_persistence, np.linalg.norm(e_model) / np.linalg.norm(e_pers),
                                rtol=1e-6)
-    np.testing.assert_allclose(fit.rel_err_var1, np.linalg.norm(e_model) / np.linalg.norm(e_var), rtol=1e-6)
 
 
 # ----------------------------------------------------------------------------- lasso / unknown inputs

@@ -196,23 +196,26 @@ def test_profile_threads_give_the_same_answer():
 
 def test_short_window_profile_fit():
     x = _walk(9, 2, 5)  # q > K − 1
-    fit = fit_window(x, ci=False, holdout=0)
+    fit = fit_window(x, ci=False, holdout=0, coupling="ls")
     for i in range(2):
         assert fit.rss[i] <= _direct_rss(x, i, 0.5) * (1 + 1e-9)
     np.testing.assert_allclose(fit.rss, [_direct_rss(x, i, fit.alpha[i]) for i in range(2)], rtol=1e-9)
 
 
-def test_holdout_var1_equals_lstsq():
+def test_holdout_of_the_wavelet_estimator():
+    # the wavelet estimator keeps least squares (the published method); its model on the training part
     x = _walk(300, 3, 6)
     fit = fit_window(x, estimator="wavelet", holdout=0.25)
     K_tr = 225
-    A_var = np.linalg.lstsq(x[: K_tr - 1], x[1:K_tr], rcond=None)[0].T
     tr = fit_window(x[:K_tr], estimator="wavelet", holdout=0)
+    assert fit.coupling == tr.coupling == "ls"
     j = np.arange(21)
     D = np.column_stack([np.convolve(x[:, i], (-1.0) ** j * binom(tr.alpha[i], j))[:300] for i in range(3)])
     e_model = D[K_tr:] - x[K_tr - 1 : -1] @ tr.A.T
-    e_var = x[K_tr:] - x[K_tr - 1 : -1] @ A_var.T
-    np.testing.assert_allclose(fit.rel_err_var1, np.linalg.norm(e_model) / np.linalg.norm(e_var), rtol=1e-9)
+    e_pers = x[K_tr:] - x[K_tr - 1 : -1]
+    e_lin = x[K_tr:] - 2 * x[K_tr - 1 : -1] + x[K_tr - 2 : -2]
+    np.testing.assert_allclose(fit.rel_err_persistence, np.linalg.norm(e_model) / np.linalg.norm(e_pers), rtol=1e-9)
+    np.testing.assert_allclose(fit.rel_err_linear, np.linalg.norm(e_model) / np.linalg.norm(e_lin), rtol=1e-9)
 
 
 def test_haar_alpha_leaves_out_a_zero_variance_level_of_one_channel():

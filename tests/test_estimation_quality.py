@@ -72,7 +72,7 @@ def test_modes_equal_the_local_minima_of_a_brute_force_profile():
             assert abs(m - g) <= 2.5e-3  # the brute-force grid step is 2e-3
             assert abs(dm - d) <= 0.05 + 0.02 * d
     # the row of A at every mode is the least-squares coupling at that order
-    fit = fit_window(x, holdout=0)
+    fit = fit_window(x, holdout=0, coupling="ls")
     for i in range(2):
         for k in np.flatnonzero(np.isfinite(fit.alpha_modes[i])):
             np.testing.assert_allclose(fit.alpha_mode_A[i, k], ref_rss(x, i, fit.alpha_modes[i, k])[1],

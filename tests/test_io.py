@@ -116,7 +116,8 @@ def test_edf_clip_detect_bads_scan(data_dir, tmp_path):
     rec = read_recording(tmp_path / "clip.edf", detect_bads=True)
     assert set(rec.bad_channels) == {"$G11", "$G12"}
     assert all(r.startswith("implausible: SD") for r in rec.bad_channels.values())
-    assert "EKG1" not in rec.channels and rec.n_channels == 98 - 2 - 2
+    # EKG1/2 and the DC inputs DC01, DC09-DC12 are not ECoG by their names
+    assert "EKG1" not in rec.channels and "DC01" not in rec.channels and rec.n_channels == 98 - 2 - 2 - 5
 
 
 def test_bids_tree_of_real_clip(data_dir, tmp_path):

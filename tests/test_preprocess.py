@@ -147,8 +147,10 @@ def test_detect_bad_channels_real_clip_with_bads(data_dir):
     ecog = [i for i, n in enumerate(names) if not n.startswith("EKG")]
     x = raw.get_data(picks=ecog).T
     bads = detect_bad_channels(x, [names[i] for i in ecog])
-    # the two channels with huge offsets (SD ~0.07-0.09 V vs ~3e-4 V) are found; no good channel is
-    assert set(bads) == {"$G11", "$G12"}
+    # the two channels with huge offsets (SD ~0.07-0.09 V vs ~3e-4 V) and the DC inputs (2.2 mV steps) are
+    # found; no good channel is
+    assert set(bads) == {"$G11", "$G12", "DC01", "DC09", "DC10", "DC11", "DC12"}
+    assert all(bads[c].startswith("quantised") for c in bads if c.startswith("DC"))
     assert set(bads) <= set(chans.loc[chans.status == "bad", "name"])
     assert np.min(raw.get_data(picks=["POL $G11"])) < -6
 

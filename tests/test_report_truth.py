@@ -47,8 +47,8 @@ def test_worse_than_persistence_is_on_the_first_screen_above_the_green_box(tmp_p
     html = R.build_report(tmp_path / "r.html", title="t", estimates=_estimates(), steering=[_ok_steering()],
                           recording={"channels": ["G1", "G2"], "sfreq": 400.0, "onset": 10.0}).read_text()
     text = _text(html)
-    first = text.index("The models predict worse than persistence")
-    assert "1.82 × that of persistence and 1.30 × that of VAR(1)" in text
+    first = text.index("The models predict held-out samples worse than persistence (a predictor without parameters)")
+    assert "1.82 × that of persistence" in text and "1.30 × that of a ridge VAR(1)" in text
     assert first < text.index(R.STATUS_TEXT["ok"])  # the verdict precedes every green box ...
     assert html.index('class="findings"') < html.index('class="status ok"')
     assert "on models that predict worse than persistence" in text  # ... and qualifies the steering status
@@ -59,8 +59,38 @@ def test_worse_than_persistence_is_on_the_first_screen_above_the_green_box(tmp_p
 
 def test_a_model_better_than_persistence_but_not_var1_is_said_so(tmp_path):
     html = R.build_report(tmp_path / "r.html", title="t", estimates=_estimates(rel=0.8, var1=1.1)).read_text()
-    assert "better than persistence" in _text(html) and "worse than an unconstrained VAR(1) (1.10 ×)" in _text(html)
+    text = _text(html)
+    assert "better than the predictors without parameters but worse than a ridge VAR(1)" in text
+    assert "1.10 × that of a ridge VAR(1)" in text
     assert '<li class="warn">' in html
+
+
+def test_a_loss_to_linear_extrapolation_is_bad_and_the_coupling_support_is_stated(tmp_path):
+    # issue 20: a model that loses to a predictor with no parameters is flagged, whichever it is
+    est = _estimates(rel=0.7, var1=0.9)
+    est["rel_err_linear"] = np.full(30, 1.25)
+    est["rel_err_uncoupled"] = np.full(30, 0.999)
+    est["penalty"] = np.r_[np.full(20, np.inf), np.full(10, 3.0)]
+    est["coupling"] = "auto"
+    html = R.build_report(tmp_path / "r.html", title="t", estimates=est, steering=[_ok_steering()],
+                          recording={"channels": ["G1", "G2"], "sfreq": 400.0, "onset": 10.0}).read_text()
+    text = _text(html)
+    first = text.index("The models predict held-out samples worse than linear extrapolation (a predictor without "
+                       "parameters)")
+    assert first < text.index(R.STATUS_TEXT["ok"])
+    assert "1.25 × that of linear extrapolation" in text and "0.70 × that of persistence" in text
+    assert "The data support little coupling (coupling estimator “auto”): its gain over the uncoupled model is 1" in text
+    assert "chose no coupling in 67 % of the windows" in text
+    assert "on models that predict worse than linear extrapolation" in text
+    row = re.search(r"<td>all windows</td>(.*?)</tr>", html, re.S).group(1)
+    assert "1.25" in row and "0.999" in row and "67 %" in row and "worse than linear extrapolation" in row
+    # and where every predictor is beaten and the coupling helps, it says that
+    est["rel_err_linear"][:] = 0.8
+    est["rel_err_uncoupled"][:] = 0.9
+    est["penalty"][:] = 2.0
+    text = _text(R.build_report(tmp_path / "s.html", title="t", estimates=est).read_text())
+    assert "at least as well as every predictor compared" in text
+    assert "The coupling improves on the uncoupled model by a factor 1.11" in text
 
 
 def test_per_channel_r2_is_each_channels_own(tmp_path):

@@ -42,7 +42,7 @@ def test_report_first_screen_and_figures(tmp_path, n):
     assert widths and all(w > 0 for w in widths)  # every figure decoded
     assert len(widths) == 4  # raw traces, α(t), the A matrices, the steering run
     assert colour_pixels(first, BAD, tol=6) > 2000  # the red verdict box is on the first screen
-    assert text.index("The models predict worse than persistence") < text.index(R.STATUS_TEXT["ok"])
+    assert text.index("The models predict held-out samples worse than persistence") < text.index(R.STATUS_TEXT["ok"])
 
 
 @pytest.fixture(scope="module")

@@ -42,7 +42,8 @@ def _same(a, b) -> bool:
 
 
 def test_spilled_run_equals_the_in_memory_run(raw, tmp_path):
-    kw = dict(window=0.5, chunk_windows=7, progress=False, history=0.5)
+    # least squares: on these data its windows change branch (the default's have fewer anchors)
+    kw = dict(window=0.5, chunk_windows=7, progress=False, history=0.5, coupling="ls")
     mem = estimate_recording(raw, **kw)
     disk = estimate_recording(raw, spill_dir=tmp_path / "spill", **kw)
     # the large arrays are memory maps of files in the folder, not copies in memory
@@ -154,7 +155,7 @@ def test_reed_radii_of_resolved_windows_on_worker_processes(raw, tmp_path, monke
     pools = []
     make = batch.process_pool
     monkeypatch.setattr(batch, "process_pool", lambda workers, **k: pools.append(workers) or make(workers, **k))
-    kw = dict(window=0.5, chunk_windows=7, progress=False, history=0.5)
+    kw = dict(window=0.5, chunk_windows=7, progress=False, history=0.5, coupling="ls")
     res = estimate_recording(raw, spill_dir=tmp_path / "spill" if spill else None, parallel="auto", workers=2, **kw)
     assert pools == [2]  # the verdicts' pool (80 windows: the fits ran in this process)
     changed = np.flatnonzero(np.asarray(res.alpha_branch).any(axis=1))

@@ -74,7 +74,8 @@ def test_neurovista_files_and_selection(neurovista, tmp_path):
     assert list(rows[0])[:8] == ["index", "t_start", "t_stop", "alpha_ch1", "alpha_ch2", "r2",
                                  "rel_err_persistence", "rel_err_var1"]
     assert list(rows[0])[8:] == ["alpha_lo_ch1", "alpha_lo_ch2", "alpha_hi_ch1", "alpha_hi_ch2", "alpha_alt_ch1",
-                                 "alpha_alt_ch2", "r2_ch1", "r2_ch2", "flags_ch1", "flags_ch2", "n_flagged"]
+                                 "alpha_alt_ch2", "r2_ch1", "r2_ch2", "flags_ch1", "flags_ch2", "n_flagged",
+                                 "rel_err_linear", "rel_err_uncoupled", "coupling_gain", "penalty_rel"]
     for i, row in enumerate(rows):  # the flags column is the bitmask spelled out
         from ecogsteer.estimation.window import flag_names
         assert row["flags_ch2"] == "|".join(flag_names(r.quality[i, 1]))
@@ -122,7 +123,8 @@ def test_raw_edf_bad_and_excluded_channels(tmp_path):
         header = next(csv.reader(fh))
     n = len(r.channels)
     assert header[3 + n] == "r2" and header[:3] == ["index", "t_start", "t_stop"]
-    assert header[-1] == "n_flagged" and len(header) == 4 + 4 * n + 1  # no CI, no holdout: α alt, R², flags
+    # no CI, no holdout: α alt, R², flags, then the coupling's penalty
+    assert header[-2:] == ["n_flagged", "penalty_rel"] and len(header) == 4 + 4 * n + 2
 
 
 @pytest.mark.usefixtures("data_dir")

@@ -45,6 +45,7 @@ __all__ = [
     "MemoryLoop",
     "propagate",
     "simulate",
+    "forecast",
     "StabilityReport",
     "stability_reed",
     "stability_long_memory",
@@ -432,6 +433,65 @@ def simulate(model: DTLFON, x0, u=None, memory=None, method: str = "auto", *,
     if horizon is not None and int(horizon) != u.shape[0]:
         raise ValueError(f"horizon={horizon} but u has {u.shape[0]} steps")
     return propagate(model.loop(), np.asarray(x0, float), u @ model.B.T, memory=memory, method=method)
+
+
+def forecast(model, past, horizon: int) -> np.ndarray:
+    """Free-run forecast of ``N(α, A)`` continuing a recorded past (no input).
+
+    ``x̂[0] = past[-1]`` and, for ``k ≥ 0``,
+    ``x̂[k+1] = A x̂[k] − Σ_{j≥1} ψ(α, j) x̂[k+1−j]`` (paper Eq. (1) with
+    ``u = 0``), where the memory sum reaches back over every recorded sample
+    (``x̂[−m] = past[−1−m]``) and over the forecasts themselves.  The recorded
+    part enters as the forcing ``f[k] = −Σ_{m≥1} diag ψ(α, k+m+1) x̂[−m]``
+    (one FFT correlation per channel) of :func:`propagate`.
+
+    Parameters
+    ----------
+    model : DTLFON or arrays ``(alpha, A)``
+    past : array_like, shape (P, n)
+        Recorded samples, time first, the last one ``x̂[0]``.
+    horizon : int
+        Steps forecast.
+
+    Returns
+    -------
+    ndarray, shape (horizon + 1, n)
+        ``x̂[0] … x̂[horizon]``.
+
+    Examples
+    --------
+    With ``α = 1``, ``A = 0`` the forecast is persistence; with ``α = 2`` it
+    is the linear extrapolation of the last two samples:
+
+    >>> forecast(([1.0], [[0.0]]), [[1.0], [3.0]], 2).ravel().tolist()
+    [3.0, 3.0, 3.0]
+    >>> forecast(([2.0], [[0.0]]), [[1.0], [3.0]], 2).ravel().tolist()
+    [3.0, 5.0, 7.0]
+    """
+    from scipy import fft as sp_fft
+
+    from .fractional import gl_weights
+
+    net = as_network(model)
+    y = np.asarray(past, dtype=float)
+    if y.ndim != 2 or y.shape[1] != net.n or y.shape[0] < 1:
+        raise ValueError(f"past must have shape (P, {net.n}) with P >= 1, got {y.shape}")
+    if not np.all(np.isfinite(y)):
+        raise ValueError("past has non-finite values")
+    h = int(horizon)
+    if h < 0 or h != horizon:
+        raise ValueError(f"horizon must be a non-negative integer, got {horizon!r}")
+    if h == 0:
+        return y[-1:].copy()
+    P = y.shape[0]
+    forcing = np.zeros((h, net.n))
+    if P > 1:
+        g = gl_weights(net.alpha, h + P)  # (h + P, n): ψ(α, t), t = 0 … h+P−1
+        z_rev = y[:-1]  # z_rev[t] = x̂[−(P−1−t)]: the recorded samples before x̂[0], oldest first
+        N = sp_fft.next_fast_len(h + 2 * P, real=True)
+        c = sp_fft.irfft(sp_fft.rfft(g, N, axis=0) * sp_fft.rfft(z_rev, N, axis=0), N, axis=0)
+        forcing = -c[P : P + h]  # Σ_m ψ(k+m+1) x̂[−m] = (g ∗ z_rev)[k + P]
+    return propagate(net.loop(), y[-1], forcing)
 
 
 # --------------------------------------------------------------------------- stability

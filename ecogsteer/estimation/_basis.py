@@ -158,6 +158,7 @@ class _Design:
             self.Ur = np.ascontiguousarray(U[:, :r].T)  # (r, K-1)
             self._C = Vt[:r] / s[:r, None]  # X⁺ = Vᵣ Sᵣ⁻¹ Uᵣᵀ
         self.X = X
+        self._ridge = self._tsvd = self._folds = None
 
     def kernel_rows(self, alpha) -> np.ndarray:
         """``ψ(α_m, j)`` for ``j < n_terms``, one row per order (any real order)."""
@@ -177,6 +178,65 @@ class _Design:
         """Residual of the least-squares fit of rows ``d`` (…, K−1) on the regressors."""
         return d - (d @ self.Ur.T) @ self.Ur
 
-    def coupling(self, D: np.ndarray) -> np.ndarray:
-        """Minimum-norm least-squares ``A`` with rows ``D[i] ≈ A[i] · x[k−1]``; D is (n, K−1)."""
-        return (D @ self.Ur.T) @ self._C
+    def coupling(self, D: np.ndarray, lam=0.0, channels=None) -> np.ndarray:
+        """Rows of ``A`` with ``D[j] ≈ A[j] · x[k−1]``; ``D`` is (m, K−1) for ``channels`` (default all).
+
+        ``lam = 0`` (default): the minimum-norm least squares.  Otherwise the
+        ridge towards 0 off the diagonal, ``min ‖d_j − X a‖² + λ Σ_{c≠j} a_c²``
+        (``λ = ∞``: the uncoupled row), by :class:`~ecogsteer.estimation.coupling.RidgeBasis`.
+        """
+        lam = np.asarray(lam, float)
+        if not np.any(lam):
+            return (D @ self.Ur.T) @ self._C
+        ch = np.arange(self.n) if channels is None else np.asarray(channels)
+        if np.all(np.isinf(lam)):  # uncoupled rows: one coefficient each, no factorisation
+            Xc = self.X[:, ch]
+            out = np.zeros((ch.size, self.n))
+            out[np.arange(ch.size), ch] = np.einsum("jk,kj->j", D, Xc) / np.einsum("kj,kj->j", Xc, Xc)
+            return out
+        b = self.ridge_basis
+        return b.rows(b.rotate(self.X.T @ D.T), ch, lam)
+
+    def penalised_rss(self, D: np.ndarray, lam=0.0, channels=None) -> np.ndarray:
+        """``‖d_j − X a_j‖² + λ Σ_{c≠j} a_jc²`` at the rows of :meth:`coupling` (the penalised profile)."""
+        ch = np.arange(self.n) if channels is None else np.asarray(channels)
+        lam = np.broadcast_to(np.asarray(lam, float), (ch.size,))
+        if not np.any(lam):
+            r = self.residual(D)
+            return np.einsum("ik,ik->i", r, r)
+        A = self.coupling(D, lam, ch)
+        r = D - A @ self.X.T
+        off = A.copy()
+        off[np.arange(ch.size), ch] = 0.0
+        pen = np.where(np.isfinite(lam), lam, 0.0) * np.einsum("ij,ij->i", off, off)
+        return np.einsum("ik,ik->i", r, r) + pen
+
+    @property
+    def ridge_basis(self):
+        """:class:`~ecogsteer.estimation.coupling.RidgeBasis` of the regressors (made once)."""
+        if self._ridge is None:
+            from .coupling import RidgeBasis
+
+            self._ridge = RidgeBasis(self.X)
+        return self._ridge
+
+    @property
+    def folds(self) -> list:
+        """:func:`~ecogsteer.estimation.coupling.validation_folds` of the regressors (made once)."""
+        if self._folds is None:
+            from .coupling import validation_folds
+
+            self._folds = validation_folds(self.X)
+        return self._folds
+
+    @property
+    def regressor_svd(self):
+        """``(W, s, Vt)``: the SVD of ``T = Ur X`` (``X = Urᵀ T``), made once."""
+        if self._tsvd is None:
+            self._tsvd = np.linalg.svd(self.Ur @ self.X, full_matrices=False)
+        return self._tsvd
+
+    @property
+    def mean_square(self) -> float:
+        """``s² = tr(XᵀX)/(n N)``: the mean square of the regressors (the unit of the ridge ``λ``)."""
+        return float(np.einsum("kj,kj->", self.X, self.X)) / self.X.size

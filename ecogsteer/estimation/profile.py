@@ -68,15 +68,71 @@ class _Reduced:
     """
 
     def __init__(self, design: _Design, S: np.ndarray | None, nodes: np.ndarray, coeffs_at_nodes: np.ndarray,
-                 M: np.ndarray | None = None):
+                 M: np.ndarray | None = None, P: np.ndarray | None = None, lam=0.0):
         # design: the regression (for exact differences); c(α) by barycentric interpolation
         # between Chebyshev points, exact to rounding (c is entire in α and varies slowly)
         if (S is None) == (M is None):
             raise ValueError("_Reduced: give exactly one of the triangles S and the Grams M")
         self.design, self.S, self.M, self._nodes, self._cn = design, S, M, nodes, coeffs_at_nodes
+        self.P = P  # (n, q, r): projections of the basis convolutions on the regressors (Ur coordinates)
+        self._Y = None  # P W, made at the first finite penalty
+        self._pen = {}  # penalised models made, by penalty
+        self.lam = np.broadcast_to(np.asarray(lam, float), (design.n,))  # the penalty of each channel's RSS
         w = (-1.0) ** np.arange(nodes.size)
         w[[0, -1]] *= 0.5
         self._w = w
+
+    def penalised(self, lam) -> "_Reduced":
+        """The reduced model of the ridge-penalised profile ``min_a ‖Δ^α x_i − X a‖² + λ_i Σ_{j≠i} a_j²``.
+
+        With ``X = Urᵀ T``, ``T = W diag(s) Vᵀ`` and ``Y_i = P_i W`` (``P_i``
+        the projections of channel ``i``'s basis convolutions on ``Ur``), the
+        penalised RSS is ``c(α)ᵀ M_i(λ) c(α)`` with
+        ``M_i(λ) = M_i + Y_i diag(λ/(s²+λ)) Y_iᵀ − λ h_i h_iᵀ / δ_i``,
+        ``h_i = Y_i (s/(s²+λ) ⊙ V_i)``, ``δ_i = Σ_m V_im² s_m²/(s_m²+λ)``
+        (the diagonal unpenalised, by Sherman–Morrison); the terms added to
+        the least-squares Gram ``M_i`` are positive semidefinite, so no
+        cancellation enters.  ``λ = ∞`` is the uncoupled model
+        (``M_i + Y_i Y_iᵀ − g gᵀ/‖x_i‖²``, ``g = Y_i (s ⊙ V_i)``); ``λ = 0`` is ``M_i``.
+        """
+        lam = np.broadcast_to(np.asarray(lam, float), (self.design.n,))
+        key = lam.tobytes()
+        if key in self._pen:  # the same penalty again (the uncoupled profile, then the model at λ = ∞)
+            return self._pen[key]
+        out = self._penalised(lam)
+        self._pen[key] = out
+        return out
+
+    def _penalised(self, lam) -> "_Reduced":
+        if self.P is None:
+            raise ValueError("_Reduced.penalised: the projections were not kept")
+        M = self.M if self.M is not None else np.einsum("iab,iac->ibc", self.S, self.S)
+        if not np.any(lam):
+            return _Reduced(self.design, None, self._nodes, self._cn, M=M, P=self.P, lam=lam)
+        M2 = M.copy()
+        inf = np.flatnonzero(~np.isfinite(lam))
+        if inf.size:  # Y Yᵀ = P Pᵀ and g = Y (s ⊙ V_i) = P T e_i: no SVD needed
+            P = self.P[inf]
+            T = self.design.Ur @ self.design.X[:, inf]  # (r, m): T e_i
+            g = np.einsum("iqr,ri->iq", P, T)
+            M2[inf] += P @ P.transpose(0, 2, 1) - g[:, :, None] * g[:, None, :] / self.design.ridge_basis.xx[inf, None, None]
+        idx = np.flatnonzero(np.isfinite(lam) & (lam > 0))
+        if idx.size:
+            Wt, s, Vt = self.design.regressor_svd
+            s2 = s * s
+            if self._Y is None:
+                self._Y = self.P @ Wt  # (n, q, r)
+            Y = self._Y[idx]
+            Vi = Vt[:, idx].T  # (m, r): V[i, :]
+            L = lam[idx][:, None]
+            h = np.einsum("iqm,im->iq", Y, Vi * (s / (s2 + L)))
+            wgt = lam[idx] / np.einsum("im,im->i", Vi * Vi, s2 / (s2 + L))
+            M2[idx] += (Y * (L / (s2 + L))[:, None, :]) @ Y.transpose(0, 2, 1) - wgt[:, None, None] * h[:, :, None] * h[:, None, :]
+        return _Reduced(self.design, None, self._nodes, self._cn, M=M2, P=self.P, lam=lam)
+
+    def exact_rss(self, D: np.ndarray) -> np.ndarray:
+        """The exact (penalised) RSS of the differences ``D`` (n, K−1) of every channel."""
+        return self.design.penalised_rss(D, self.lam)
 
     def coeffs(self, alpha) -> np.ndarray:
         return barycentric_matrix(alpha, self._nodes, self._w) @ self._cn  # (m, q)
@@ -138,7 +194,7 @@ def _kernel_basis_fft(n_terms: int, alpha_max: float, nfft: int) -> np.ndarray:
     return Bf
 
 
-def _residual_triangles(E: np.ndarray, design: _Design, R: np.ndarray, S: np.ndarray):
+def _residual_triangles(E: np.ndarray, design: _Design, R: np.ndarray, S: np.ndarray, P: np.ndarray | None = None):
     """``S[i]``: triangular factor of the residual of channel ``i``'s ``q`` rows of ``E`` on the regressors.
 
     ``E`` is ``(m q, K−1)`` (channel-major blocks of ``q`` rows, any row
@@ -149,7 +205,10 @@ def _residual_triangles(E: np.ndarray, design: _Design, R: np.ndarray, S: np.nda
     """
     m, q = S.shape[:2]
     k = E.shape[1]
-    np.matmul(E @ design.Ur.T, design.Ur, out=R)
+    proj = E @ design.Ur.T
+    if P is not None:
+        P[...] = proj.reshape(P.shape)
+    np.matmul(proj, design.Ur, out=R)
     np.subtract(E, R, out=R)
     r = min(q, k)
     nb = max(1, min(8, r))
@@ -162,7 +221,7 @@ def _residual_triangles(E: np.ndarray, design: _Design, R: np.ndarray, S: np.nda
     S *= np.tri(q, dtype=bool).T  # the triangle; below it dgeqrt keeps its reflectors
 
 
-def _residual_grams(E: np.ndarray, design: _Design, R: np.ndarray, M: np.ndarray):
+def _residual_grams(E: np.ndarray, design: _Design, R: np.ndarray, M: np.ndarray, P: np.ndarray | None = None):
     """``M[i] = P⊥Eᵢ (P⊥Eᵢ)ᵀ``: Gram matrix of the residual of channel ``i``'s ``q`` rows of ``E``.
 
     The fast path of :func:`_residual_triangles` (its reference): the
@@ -174,12 +233,14 @@ def _residual_grams(E: np.ndarray, design: _Design, R: np.ndarray, M: np.ndarray
     """
     m, q = M.shape[:2]
     k = E.shape[1]
-    _subtract_projection(E, design.Ur, R)
+    proj = _subtract_projection(E, design.Ur, R)
+    if P is not None:
+        P[...] = proj.reshape(P.shape)
     R3 = R.reshape(m, q, k)
     np.matmul(R3, R3.transpose(0, 2, 1), out=M)
 
 
-def _subtract_projection(E: np.ndarray, Ur: np.ndarray, R: np.ndarray) -> None:
+def _subtract_projection(E: np.ndarray, Ur: np.ndarray, R: np.ndarray) -> np.ndarray:
     """``R = E − (E Urᵀ) Ur`` in place, the subtraction fused into the second product (BLAS ``dgemm``).
 
     ``R`` is C-contiguous ``(m, k)``; ``E`` (any row stride) is copied into it,
@@ -188,17 +249,19 @@ def _subtract_projection(E: np.ndarray, Ur: np.ndarray, R: np.ndarray) -> None:
     over it.  The same numbers as ``np.subtract(E, (E @ Ur.T) @ Ur)``: ``α =
     −1`` and ``β = 1`` are exact, and the rank-``n`` product (``n`` ≤ the
     BLAS's inner block) is added to ``E`` once.  Falls back to that formula
-    when ``R`` is not C-contiguous.
+    when ``R`` is not C-contiguous.  Returns the projection ``E Urᵀ``.
     """
     if not (R.flags.c_contiguous and R.size and Ur.flags.c_contiguous):
-        np.matmul(E @ Ur.T, Ur, out=R)
+        P = E @ Ur.T
+        np.matmul(P, Ur, out=R)
         np.subtract(E, R, out=R)
-        return
+        return P
     np.copyto(R, E)
     P = R @ Ur.T  # from the contiguous copy (the FFT rows have a power-of-two stride)
     out = sla.blas.dgemm(-1.0, Ur.T, P.T, beta=1.0, c=R.T, overwrite_c=1)
     if not np.shares_memory(out, R):  # pragma: no cover (dgemm copied c: keep its result)
         R[...] = out.T
+    return P
 
 
 def _reduced(design: _Design, alpha_max: float, train: _Design | None = None,
@@ -223,6 +286,8 @@ def _reduced(design: _Design, alpha_max: float, train: _Design | None = None,
     step = max(1, min(n, _CHUNK // (q * N)))
     S = np.empty((n, q, q))
     S_tr = None if train is None else np.empty((n, q, q))
+    P = np.empty((n, q, design.Ur.shape[0]))
+    P_tr = None if train is None else np.empty((n, q, train.Ur.shape[0]))
 
     def channels(g0, g1):  # channels g0 … g1−1, `step` at a time, with their own work arrays
         # (reused: a fresh large array costs a page fault per 4 kB on every chunk)
@@ -235,9 +300,9 @@ def _reduced(design: _Design, alpha_max: float, train: _Design | None = None,
             mq = (c1 - c0) * q
             np.multiply(design.Xf[c0:c1, None, :], Bf, out=spec[: c1 - c0])
             y = np.fft.irfft(spec[: c1 - c0], n=N, axis=-1, out=conv[: c1 - c0]).reshape(mq, N)
-            factor(y[:, lo : lo + K1], design, R[:mq], S[c0:c1])
+            factor(y[:, lo : lo + K1], design, R[:mq], S[c0:c1], P[c0:c1])
             if train is not None:
-                factor(y[:, lo : lo + train.K - 1], train, R_tr[:mq], S_tr[c0:c1])
+                factor(y[:, lo : lo + train.K - 1], train, R_tr[:mq], S_tr[c0:c1], P_tr[c0:c1])
 
     # the chunks are independent and their FFTs, products and QRs release the GIL: with
     # scipy.fft.set_workers(w), w threads take a share of the channels each
@@ -255,10 +320,10 @@ def _reduced(design: _Design, alpha_max: float, train: _Design | None = None,
     if not np.all(np.isfinite(S)):
         raise EstimationError("the residual sum of squares is not finite; the data overflow")
     if method == "qr":
-        return (_Reduced(design, S, nodes, coeffs),
-                None if train is None else _Reduced(train, S_tr, nodes, coeffs))
-    return (_Reduced(design, None, nodes, coeffs, M=S),
-            None if train is None else _Reduced(train, None, nodes, coeffs, M=S_tr))
+        return (_Reduced(design, S, nodes, coeffs, P=P),
+                None if train is None else _Reduced(train, S_tr, nodes, coeffs, P=P_tr))
+    return (_Reduced(design, None, nodes, coeffs, M=S, P=P),
+            None if train is None else _Reduced(train, None, nodes, coeffs, M=S_tr, P=P_tr))
 
 
 
@@ -385,8 +450,13 @@ def _illinois(g, left, right, gl, gr, xtol: float, maxiter: int = 60):
 
 
 def _profile(red: _Reduced, alpha_max: float, grid_step: float, xtol: float,
-             ci: bool, level: float, ci_xtol: float):
-    """Profile search on a reduced model; returns the :class:`ProfileAlpha` and ``Δ^α̂ x`` (exact)."""
+             ci: bool, level: float, ci_xtol: float, diff_from: _Design | None = None):
+    """Profile search on a reduced model; returns the :class:`ProfileAlpha` and ``Δ^α̂ x`` (exact).
+
+    ``diff_from``: a design whose rows start with ``red.design``'s (a window of
+    which this is the training part); ``Δ^α̂ x`` is then returned for all of its
+    rows (the first ``K − 1`` are this design's: the differences are causal).
+    """
     design = red.design
     n = design.n
     G = max(3, int(np.ceil(alpha_max / grid_step)) + 1)
@@ -422,12 +492,12 @@ def _profile(red: _Reduced, alpha_max: float, grid_step: float, xtol: float,
     modes[:, 0] = alpha  # the best refined minimum itself (merging may have kept a neighbour)
     dev[:, 0] = 0.0
     ambiguous = np.isfinite(modes[:, 1]) if modes.shape[1] > 1 else np.zeros(n, bool)
-    D = design.diff(alpha)  # exact, for A and the reported RSS
-    r = design.residual(D)
-    rss = np.einsum("ik,ik->i", r, r)
+    D_all = design.diff(alpha) if diff_from is None else diff_from.diff(alpha)  # exact, for A and the RSS
+    D = D_all[:, : design.K - 1]
+    rss = red.exact_rss(D)
     for arr in (alpha, rss, at_bound, grid, R, modes, dev, ambiguous):
         arr.setflags(write=False)
-    return ProfileAlpha(alpha, rss, interval, at_bound, grid, R, design.rank, N, modes, dev, ambiguous), D
+    return ProfileAlpha(alpha, rss, interval, at_bound, grid, R, design.rank, N, modes, dev, ambiguous), D_all
 
 
 @lru_cache(maxsize=8)

@@ -45,7 +45,8 @@ from ..errors import SelectionError
 from ..units import STEERING_UNITS, from_volts
 
 __all__ = ["SelectionError", "SelectedModel", "select_model", "select_models", "export_problem",
-           "PRE_ICTAL_OFFSET", "ICTAL_OFFSET", "PRE_ICTAL_RANGE", "ICTAL_RANGE", "DEFAULT_HORIZON"]
+           "PRE_ICTAL_OFFSET", "ICTAL_OFFSET", "PRE_ICTAL_RANGE", "ICTAL_RANGE", "DEFAULT_HORIZON", "EDGE_SUPPORT",
+           "EDGE_SUPPORT_RULE"]
 
 log = logging.getLogger("ecogsteer.estimation.selection")
 
@@ -57,6 +58,12 @@ PRE_ICTAL_RANGE = (-60.0, -10.0)
 ICTAL_RANGE = (10.0, 50.0)
 #: Steps of the HUP64 example (Sec. IV-C, Fig. "test1": k = 0 … 100).
 DEFAULT_HORIZON = 100
+#: A coupling of a model summarised over windows is *supported* when at least this fraction of the windows
+#: estimate it non-zero with the model's sign (selection stability, Meinshausen & Bühlmann 2010: 0.6–0.9).
+EDGE_SUPPORT = 0.9
+#: :data:`EDGE_SUPPORT` in words.
+EDGE_SUPPORT_RULE = (f"a coupling is supported when at least {EDGE_SUPPORT:.0%} of the model's windows estimate it "
+                     "non-zero with the model's sign")
 
 
 @dataclass(frozen=True)
@@ -98,6 +105,12 @@ class SelectedModel:
         Plain-language warnings, one per problem.
     description : str
         How the model was made, e.g. "median of 48 of 50 windows (2 flagged), −60 … −10 s".
+    edge_support : (n, n) or None
+        Selection stability of every coupling across the windows used (a range
+        of windows only): the fraction of the windows of row ``i`` whose
+        ``A[i, j]`` is non-zero with the sign of the model's (NaN on the
+        diagonal).  :attr:`supported_edges` are those at or above
+        :data:`EDGE_SUPPORT`.
     """
 
     label: str
@@ -119,6 +132,7 @@ class SelectedModel:
     ambiguous: bool = False
     warnings: tuple = ()
     description: str = ""
+    edge_support: np.ndarray | None = None
 
     def __post_init__(self):
         alpha = np.array(self.alpha, dtype=float)
@@ -134,7 +148,8 @@ class SelectedModel:
         if self.lag2_weight is None:
             object.__setattr__(self, "lag2_weight", 0.5 * alpha * (1.0 - alpha))
         for key, shape in (("x_end", (n,)), ("A_plus_diag_alpha", (n, n)), ("lag2_weight", (n,)),
-                           ("alpha_spread", (n,)), ("A_plus_diag_alpha_spread", (n, n)), ("n_used", (n,))):
+                           ("alpha_spread", (n,)), ("A_plus_diag_alpha_spread", (n, n)), ("n_used", (n,)),
+                           ("edge_support", (n, n))):
             val = getattr(self, key)
             if val is None:
                 continue
@@ -152,6 +167,20 @@ class SelectedModel:
         """The selected network ``N(α, A, B)`` (``B`` the identity by default)."""
         return DTLFON(self.alpha, self.A, B)
 
+    @property
+    def supported_edges(self) -> np.ndarray | None:
+        """``(n, n)`` bool: couplings whose :attr:`edge_support` is at least :data:`EDGE_SUPPORT` (None for one window)."""
+        if self.edge_support is None:
+            return None
+        with np.errstate(invalid="ignore"):
+            return (self.edge_support >= EDGE_SUPPORT) & ~np.eye(self.alpha.size, dtype=bool) & (self.A != 0)
+
+    @property
+    def n_supported_edges(self) -> int | None:
+        """How many couplings are supported (None for one window)."""
+        m = self.supported_edges
+        return None if m is None else int(np.count_nonzero(m))
+
     def __repr__(self) -> str:
         return (f"SelectedModel(label={self.label!r}, n={self.alpha.size}, how={self.how!r}, "
                 f"windows={len(self.windows)}, flagged={self.flagged}, ambiguous={self.ambiguous}, "
@@ -167,6 +196,10 @@ class SelectedModel:
         for key in ("alpha_spread", "A_plus_diag_alpha_spread", "n_used"):
             if getattr(self, key) is not None:
                 out[key] = getattr(self, key).tolist()
+        if self.edge_support is not None:
+            out["edge_support"] = np.where(np.isfinite(self.edge_support), self.edge_support, 0.0).tolist()
+            out["supported_edges"] = self.n_supported_edges
+            out["edge_support_threshold"] = EDGE_SUPPORT
         return out
 
 
@@ -348,6 +381,7 @@ def select_model(t_start, t_stop, alpha, A, *, onset: float, at, how: str = "med
         agg = np.median if how == "median" else np.mean
         alpha_sel, M_sel = np.empty(n), np.empty((n, n))
         spread_a, spread_M, n_used = np.empty(n), np.empty((n, n)), np.empty(n, int)
+        support = np.full((n, n), np.nan)
         flagged = ambiguous = False
         for i in range(n):
             clean = idx[q[idx, i] == 0]
@@ -367,6 +401,9 @@ def select_model(t_start, t_stop, alpha, A, *, onset: float, at, how: str = "med
             spread_a[i] = _iqr(al[use, i])
             spread_M[i] = _iqr(M_all[use, i, :], axis=0)
             n_used[i] = use.size
+            sign = np.sign(M_sel[i] - (np.arange(n) == i) * alpha_sel[i])  # the model's A[i, :]
+            support[i] = np.mean(np.sign(AA[use, i, :]) == sign[None, :], axis=0) * (sign != 0)
+            support[i, i] = np.nan
         A_sel, how_used, rel = M_sel - np.diag(alpha_sel), how, (lo, hi)
         n_flag = int(np.count_nonzero(q[idx].any(axis=1)))
         used_txt = (f"{how} of {_windows(idx.size)}" if n_flag == 0 else
@@ -387,7 +424,8 @@ def select_model(t_start, t_stop, alpha, A, *, onset: float, at, how: str = "med
                          A_plus_diag_alpha=M_sel, lag2_weight=0.5 * alpha_sel * (1 - alpha_sel)
                          if how_used == "window" else _lag2(al, idx, q, agg, n),
                          alpha_spread=spread_a, A_plus_diag_alpha_spread=spread_M, n_used=n_used,
-                         flagged=flagged, ambiguous=ambiguous, warnings=tuple(warn), description=description)
+                         flagged=flagged, ambiguous=ambiguous, warnings=tuple(warn), description=description,
+                         edge_support=None if how_used == "window" else support)
 
 
 def _lag2(al, idx, q, agg, n):

@@ -31,6 +31,7 @@ from .._validate import frozen
 from ..core._threads import one_blas_thread
 from ..errors import EstimationError
 from ._basis import _check_alpha_max, _check_data, _check_history, _check_memory, _check_rows, _Design
+from .coupling import MIN_GAIN, RIDGE_GRID, check_coupling, choose_penalty, forward_validation, lasso_rows
 from .lasso import heuristic_B, lasso_admm
 from .profile import _CI_XTOL, _GRID_STEP, _XTOL, DEFAULT_ALPHA_MAX, _profile, _reduced
 from .wavelet import WAVELET_MEMORY, haar_alpha
@@ -55,7 +56,8 @@ __all__ = [
 
 
 #: Quality flags of a channel-window, in bit order (bit ``k`` of :attr:`WindowFit.quality` is ``QUALITY_FLAGS[k]``).
-QUALITY_FLAGS = ("ambiguous", "at_bound", "negative_alpha", "low_r2", "worse_than_persistence", "hf_artefact")
+QUALITY_FLAGS = ("ambiguous", "at_bound", "negative_alpha", "low_r2", "worse_than_persistence", "hf_artefact",
+                 "worse_than_linear")
 
 
 @dataclass(frozen=True)
@@ -148,7 +150,8 @@ def lag2_weight(alpha) -> np.ndarray:
 
 
 def quality_flags(*, ambiguous, at_bound, alpha, r2, rel_err_persistence=None, hf=None,
-                  estimator: str = "profile", thresholds: QualityThresholds | None = None) -> np.ndarray:
+                  estimator: str = "profile", thresholds: QualityThresholds | None = None,
+                  rel_err_linear=None) -> np.ndarray:
     """Bitmask of the quality flags of channel-windows (bit ``k``: :data:`QUALITY_FLAGS` ``[k]``).
 
     All inputs broadcast to one shape (e.g. ``(n,)`` for a window, ``(W, n)``
@@ -167,6 +170,10 @@ def quality_flags(*, ambiguous, at_bound, alpha, r2, rel_err_persistence=None, h
         times that of persistence (``x̂[k] = x[k−1]``).
     ``hf_artefact``
         :func:`hf_score` above ``thresholds.hf_score``.
+    ``worse_than_linear``
+        Held-out one-step error above ``thresholds.persistence`` times that of
+        linear extrapolation ``x̂[k] = 2x[k−1] − x[k−2]`` (the other predictor
+        without parameters).
 
     Returns
     -------
@@ -188,6 +195,8 @@ def quality_flags(*, ambiguous, at_bound, alpha, r2, rel_err_persistence=None, h
         bits.append(np.zeros(alpha.shape, bool) if rel_err_persistence is None
                     else np.asarray(rel_err_persistence, float) > th.persistence)
         bits.append(np.zeros(alpha.shape, bool) if hf is None else np.asarray(hf, float) > th.hf_score)
+        bits.append(np.zeros(alpha.shape, bool) if rel_err_linear is None
+                    else np.asarray(rel_err_linear, float) > th.persistence)
     out = np.zeros(np.broadcast_shapes(*(b.shape for b in bits)), np.uint8)
     for k, b in enumerate(bits):
         out |= (b.astype(np.uint8) << k)
@@ -338,6 +347,19 @@ class WindowFit:
         Bitmask of :data:`QUALITY_FLAGS` (:func:`quality_flags`, default thresholds).
     lam : float or None
         The lasso weight λ used for the unknown inputs.
+    coupling : str
+        The coupling estimator (:data:`~ecogsteer.estimation.coupling.COUPLINGS`).
+    penalty, penalty_rel : float
+        The ridge penalty ``λ`` of the profile and of ``A`` (0: least squares,
+        ``inf``: uncoupled), absolute and relative to the regressors' mean
+        square (``ρ = λ/s²``).
+    lasso_penalty : float or None
+        ``coupling="lasso"``: the lasso weight of ``A``.
+    rel_err_linear, rel_err_uncoupled : float or None
+        Held-out one-step error relative to linear extrapolation and to the
+        uncoupled model (``1/rel_err_uncoupled`` is the gain of the coupling).
+    rel_err_linear_channels, rel_err_uncoupled_channels, rel_err_var1_channels : (n,) or None
+        The same per channel (and against the ridge VAR(1)).
     """
 
     alpha: np.ndarray
@@ -366,6 +388,15 @@ class WindowFit:
     hf_score: np.ndarray | None = None
     quality: np.ndarray | None = None
     lam: float | None = None
+    coupling: str = "ls"
+    penalty: float = 0.0
+    penalty_rel: float = 0.0
+    lasso_penalty: float | None = None
+    rel_err_linear: float | None = None
+    rel_err_uncoupled: float | None = None
+    rel_err_linear_channels: np.ndarray | None = None
+    rel_err_uncoupled_channels: np.ndarray | None = None
+    rel_err_var1_channels: np.ndarray | None = None
 
     def __post_init__(self):
         n = np.asarray(self.alpha).size
@@ -385,6 +416,8 @@ class WindowFit:
         M = None if self.alpha_modes is None else np.shape(self.alpha_modes)[-1]
         for key, shape in (("alpha_modes", (n, M)), ("alpha_mode_deviance", (n, M)),
                            ("alpha_mode_A", (n, M, n)), ("rel_err_persistence_channels", (n,)),
+                           ("rel_err_linear_channels", (n,)), ("rel_err_uncoupled_channels", (n,)),
+                           ("rel_err_var1_channels", (n,)),
                            ("hf_score", (n,)), ("quality", (n,))):
             if getattr(self, key) is not None:
                 shapes[key] = shape
@@ -394,6 +427,8 @@ class WindowFit:
                 raise ValueError(f"WindowFit.{key} must have shape {shape}, got {arr.shape}")
             object.__setattr__(self, key, arr)
         object.__setattr__(self, "r2_overall", float(self.r2_overall))
+        object.__setattr__(self, "penalty", float(self.penalty))
+        object.__setattr__(self, "penalty_rel", float(self.penalty_rel))
         object.__setattr__(self, "rank", int(self.rank))
 
     @property
@@ -420,19 +455,148 @@ class WindowFit:
                 f"flagged={0 if self.quality is None else int(np.count_nonzero(self.quality))})")
 
 
-def _alpha_A(design, red, x, estimator, alpha_max, ci, level):
-    """α (by the chosen estimator), ``Δ^α x``, the least-squares A and the profile (or None) for one window."""
+@dataclass(frozen=True)
+class _Coupled:
+    """α, ``Δ^α x`` and ``A`` of one window under its coupling estimator (internal to :func:`fit_window`)."""
+
+    alpha: np.ndarray
+    A: np.ndarray
+    D: np.ndarray
+    ci: np.ndarray | None
+    at_bound: np.ndarray
+    prof: object
+    lam: float  # absolute ridge penalty of the profile (0: least squares, inf: uncoupled)
+    alpha_uncoupled: np.ndarray | None  # the uncoupled profile's α (validation point; the uncoupled predictor)
+    lasso_lam: float | None = None
+
+
+def _ridge_lams(design) -> np.ndarray:
+    return RIDGE_GRID * design.mean_square
+
+
+def _validated_ridge(design, D, grid) -> float:
+    """The ridge ``λ`` of ``grid`` (absolute) chosen by forward validation for targets ``D``.
+
+    A window too short for any fold keeps the last (largest) ``λ`` of the grid
+    when it is the uncoupled model: a coupling needs validation to be kept.
+    """
+    try:
+        sse = forward_validation(design.X, D.T, grid, folds=design.folds, per_fold=True)
+    except EstimationError:
+        if np.isinf(grid[-1]):
+            return float(grid[-1])
+        raise
+    return float(grid[choose_penalty(sse, MIN_GAIN if np.isinf(grid[-1]) else 0.0)])
+
+
+def _uncoupled_alpha(red, alpha_max):
+    """The orders of the uncoupled model on the profile's grid (step 0.01): the grid argmin of its profile.
+
+    The point at which the penalty is validated, and the orders of the uncoupled
+    predictor of the held-out errors; not refined.  Evaluated coarse to fine:
+    every fifth grid point, then the fine grid within five steps of each
+    coarse local minimum (the profile is smooth on that scale; the test
+    compares with the whole grid).
+    """
+    G = max(3, int(np.ceil(alpha_max / _GRID_STEP)) + 1)
+    grid = np.linspace(0.0, alpha_max, G)
+    red = red.penalised(np.inf)
+    coarse = np.unique(np.r_[np.arange(0, G, 5), G - 1])
+    R = red.rss_grid(grid[coarse])  # (Gc, n)
+    is_min = np.zeros(R.shape, bool)
+    is_min[0] = R[0] <= R[1]
+    is_min[-1] = R[-1] <= R[-2]
+    is_min[1:-1] = (R[1:-1] <= R[:-2]) & (R[1:-1] <= R[2:])
+    g, ch = np.nonzero(is_min)
+    offs = np.arange(-5, 6)
+    cand = np.clip(coarse[g][:, None] + offs[None, :], 0, G - 1)  # (m, 11) fine indices around each
+    rss = red.rss(grid[cand].ravel(), np.repeat(ch, offs.size)).reshape(cand.shape)
+    best_local = np.argmin(rss, axis=1)
+    fine_idx, fine_rss = cand[np.arange(ch.size), best_local], rss[np.arange(ch.size), best_local]
+    order = np.lexsort((fine_idx, fine_rss, ch))  # by channel, then RSS, then the lower α on a tie
+    first = order[np.r_[True, ch[order][1:] != ch[order][:-1]]]
+    out = np.empty(red.design.n)
+    out[ch[first]] = grid[fine_idx[first]]
+    return out
+
+
+def _penalty(design, red, x, estimator, coupling, alpha_max, diff_from=None):
+    """The validated ridge penalty of one window (or of a training part), and its uncoupled model.
+
+    The targets of the forward validation are the differences at the orders
+    of the uncoupled model (the grid argmin of its profile; the wavelet orders
+    for the wavelet estimator).  Returns ``(lam, alpha0, D0)``: ``alpha0`` the
+    uncoupled orders (None for least squares without ``diff_from``) and
+    ``D0`` their differences over the rows of ``diff_from`` (default the
+    design's own): the training part of a window passes the window, whose
+    rows continue its own, for the held-out predictor.
+    """
+    fixed = {"ls": 0.0, "uncoupled": np.inf}.get(coupling)
     if estimator == "profile":
-        prof, D = _profile(red, alpha_max, _GRID_STEP, _XTOL, ci, level, _CI_XTOL)
+        alpha0 = None if coupling == "ls" and diff_from is None else _uncoupled_alpha(red, alpha_max)
+    else:
+        alpha0 = haar_alpha(x)
+    D0 = None if alpha0 is None else (design if diff_from is None else diff_from).diff(alpha0)
+    if fixed is not None:
+        return fixed, alpha0, D0
+    lams = _ridge_lams(design)
+    if coupling in ("ridge", "lasso"):  # finite positive penalties only
+        lams = lams[1:-1]
+    return _validated_ridge(design, D0[:, : design.K - 1], lams), alpha0, D0
+
+
+def _couple(design, red, x, estimator, coupling, alpha_max, ci, level, lam, alpha0=None, diff_from=None) -> _Coupled:
+    """Orders and coupling of one window at the ridge penalty ``lam`` (profile: α profiled under it).
+
+    ``diff_from``: the window of which this is the training part; the result's
+    ``D`` then covers its rows (see :func:`_profile`).
+    """
+    if estimator == "profile":
+        redp = red if lam == 0 else red.penalised(lam)
+        prof, D_all = _profile(redp, alpha_max, _GRID_STEP, _XTOL, ci, level, _CI_XTOL, diff_from)
         alpha, ci_arr, at_bound = np.array(prof.alpha), prof.ci, np.array(prof.at_bound)
     else:
         prof = None
         alpha, ci_arr, at_bound = haar_alpha(x), None, np.zeros(x.shape[1], bool)
-        D = design.diff(alpha)  # (n, K-1)
-    return alpha, design.coupling(D), D, ci_arr, at_bound, prof
+        D_all = (design if diff_from is None else diff_from).diff(alpha)
+    D = D_all[:, : design.K - 1]  # (n, K-1)
+    A = design.coupling(D, lam)
+    lasso_lam = None
+    if coupling == "lasso":
+        A, lasso_lam = _lasso_coupling(design, D, A)
+    return _Coupled(alpha, A, D_all, ci_arr, at_bound, prof, lam, alpha0, lasso_lam)
 
 
-def _mode_rows(design, prof, A, inputs=None) -> np.ndarray:
+def _lasso_coupling(design, D, A_ridge):
+    """Adaptive lasso rows at the orders of ``D``, ``λ`` by forward validation along a warm-started path."""
+    n = design.n
+    w = 1.0 / np.maximum(np.abs(A_ridge), 1e-12 * max(np.abs(A_ridge).max(), 1e-300))
+    basis = design.ridge_basis
+    XtD = design.X.T @ D.T
+    # the smallest λ that zeroes every coupling: the gradient at the uncoupled fit
+    A_unc = design.coupling(D, np.inf)
+    grad = np.abs(design.X.T @ (D - A_unc @ design.X.T).T) / w.T  # (n, n): [j, i] for row i
+    np.fill_diagonal(grad, 0.0)
+    lam_max = float(grad.max())
+    if not lam_max > 0:
+        return A_unc, 0.0
+    path = lam_max * np.logspace(0.0, -3.0, 10)
+    sse = np.zeros((len(design.folds), path.size, n))
+    for f, (a, b, fb, _) in enumerate(design.folds):
+        XtDf = design.X[:a].T @ D[:, :a].T
+        start = None
+        for li, lam in enumerate(path):
+            start, _ = lasso_rows(fb, XtDf, lam, w, start=start)
+            E = D[:, a:b] - start @ design.X[a:b].T
+            sse[f, li] = np.einsum("ik,ik->i", E, E)
+    best = path.size - 1 - choose_penalty(sse[:, ::-1])  # increasing λ, the all-zero couplings last
+    start = None
+    for lam in path[: best + 1]:
+        start, _ = lasso_rows(basis, XtD, lam, w, start=start)
+    return start, float(path[best])
+
+
+def _mode_rows(design, prof, A, inputs=None, lam=0.0) -> np.ndarray:
     """``(n, M, n)``: row ``i`` of A fitted with channel ``i``'s order at each of its modes.
 
     ``inputs`` (n, K−1), if given, is ``B u`` subtracted from the differences
@@ -446,7 +610,7 @@ def _mode_rows(design, prof, A, inputs=None) -> np.ndarray:
         D = design.diff(prof.modes[ch, m + 1], ch)
         if inputs is not None:
             D = D - inputs[ch]
-        out[ch, m + 1] = design.coupling(D)
+        out[ch, m + 1] = design.coupling(D, lam, ch)
     return out
 
 
@@ -468,7 +632,7 @@ def fit_window(x, *, estimator: str = "profile", memory=None, history=None,
                alpha_max: float = DEFAULT_ALPHA_MAX, unknown_inputs: bool = False, B=None,
                n_inputs: int | None = None, lam: float | None = None, lam_scale: float = DEFAULT_LAM_SCALE,
                ci: bool = True, level: float = 0.95, holdout: float = 0.2,
-               thresholds: QualityThresholds | None = None) -> WindowFit:
+               thresholds: QualityThresholds | None = None, coupling: str | None = None) -> WindowFit:
     """Fit ``Δ^α x[k+1] = A x[k] (+ B u[k])`` to one window of data.
 
     Parameters
@@ -513,15 +677,23 @@ def fit_window(x, *, estimator: str = "profile", memory=None, history=None,
         are reported (``alpha_modes``) and flag a window ``ambiguous``.
     holdout : float
         Fraction of the window (at its end) held out for the one-step error:
-        the model, persistence ``x̂[k] = x[k−1]`` and a least-squares VAR(1)
-        ``x̂[k] = Â_v x[k−1]`` are fitted on the first ``1 − holdout`` part, and
-        their one-step predictions of the held-out samples (the GL memory uses
-        every earlier sample) are compared by the Frobenius norm of the error:
-        ``rel_err_persistence = ‖e_model‖/‖e_persistence‖`` and
-        ``rel_err_var1 = ‖e_model‖/‖e_var1‖`` (< 1: the model predicts better);
-        per channel in ``rel_err_persistence_channels``.  ``0`` skips this.
+        the model is fitted on the first ``1 − holdout`` part by the same
+        estimator and coupling, and its one-step predictions of the held-out
+        samples (the GL memory uses every earlier sample) are compared with
+        those of predictors without coupling, by the Frobenius norm of the
+        error: persistence ``x̂[k] = x[k−1]`` (``rel_err_persistence``), linear
+        extrapolation ``2x[k−1] − x[k−2]`` (``rel_err_linear``), the uncoupled
+        model (``rel_err_uncoupled``) and a ridge VAR(1) (``rel_err_var1``);
+        < 1: the model predicts better.  Per channel in the ``…_channels``
+        fields.  ``0`` skips this.
     thresholds : QualityThresholds, optional
         Thresholds of the quality flags (:func:`quality_flags`).
+    coupling : {"auto", "ridge", "lasso", "uncoupled", "ls"}, optional
+        The estimator of ``A`` given α (:mod:`~ecogsteer.estimation.coupling`).
+        Default: ``"auto"`` for the profile estimator — the ridge path from
+        least squares to the uncoupled model, ``λ`` by forward validation
+        inside the window, α profiled under the penalty (``docs/estimation.md``
+        §11) — and ``"ls"`` for the wavelet estimator (the published method).
 
     Returns
     -------
@@ -546,6 +718,7 @@ def fit_window(x, *, estimator: str = "profile", memory=None, history=None,
     """
     if estimator not in ("profile", "wavelet"):
         raise EstimationError(f'estimator must be "profile" or "wavelet", got {estimator!r}')
+    coupling = check_coupling(coupling, estimator)
     x = _check_data(x, min_samples=8 if estimator == "wavelet" else 2)
     K, n = x.shape
     _check_rows(K, n)
@@ -578,8 +751,13 @@ def fit_window(x, *, estimator: str = "profile", memory=None, history=None,
     red = red_tr = None
     if estimator == "profile":
         red, red_tr = _reduced(design, amax, train)
-    alpha, A, D, ci_arr, at_bound, prof = _alpha_A(design, red, x, estimator, amax,
-                                                   ci and estimator == "profile", level)
+    try:
+        ridge_lam, alpha0, _ = _penalty(design, red, x, estimator, coupling, amax)
+    except EstimationError as exc:
+        raise EstimationError(f"validating the coupling's penalty: {exc}", exc.channels) from None
+    cp = _couple(design, red, x, estimator, coupling, amax, ci and estimator == "profile", level, ridge_lam,
+                 alpha0)
+    alpha, A, D, ci_arr, at_bound, prof = cp.alpha, cp.A, cp.D, cp.ci, cp.at_bound, cp.prof
 
     U_in = B_used = lam_used = BU = None
     if unknown_inputs:
@@ -600,55 +778,76 @@ def fit_window(x, *, estimator: str = "profile", memory=None, history=None,
             U_in = lasso_admm(Y, B_used, float(lam))
             lam_used = float(lam)
         BU = B_used @ U_in.T
-        A = design.coupling(D - BU)
+        A = design.coupling(D - BU, cp.lam) if coupling != "lasso" else _lasso_coupling(design, D - BU, A)[0]
 
-    resid = design.residual(D) if U_in is None else D - A @ design.X.T
+    resid = design.residual(D) if U_in is None and coupling == "ls" else D - A @ design.X.T
     rss = np.einsum("ik,ik->i", resid, resid)
     r2 = 1.0 - rss / ss
 
-    rel_p = rel_v = rel_ch = None
+    skill = None
     if holdout > 0:
-        rel_p, rel_v, rel_ch = _holdout_errors(x, estimator, amax, level, design, train, red_tr)
+        skill = _holdout_errors(x, estimator, coupling, amax, level, design, train, red_tr)
 
     modes = dev = mode_A = None
     ambiguous = np.zeros(n, bool)
     if prof is not None:
         modes, dev, ambiguous = prof.modes, prof.mode_deviance, prof.ambiguous
-        mode_A = _mode_rows(design, prof, A, BU)
+        mode_A = _mode_rows(design, prof, A, BU, cp.lam)
     hf = hf_score(x)
+    sk = skill or {}
+    rel_ch = sk.get("persistence_channels")
     quality = quality_flags(ambiguous=ambiguous, at_bound=at_bound, alpha=alpha, r2=r2, rel_err_persistence=rel_ch,
-                            hf=hf, estimator=estimator, thresholds=thresholds)
+                            hf=hf, estimator=estimator, thresholds=thresholds,
+                            rel_err_linear=sk.get("linear_channels"))
     return WindowFit(alpha=alpha, A=A, A_plus_diag_alpha=A + np.diag(alpha), alpha_ci=ci_arr,
                      alpha_at_bound=at_bound, u=U_in, B=B_used, r2=r2,
-                     r2_overall=1.0 - rss.sum() / ss.sum(), rel_err_persistence=rel_p,
-                     rel_err_var1=rel_v, rss=rss, rank=design.rank, estimator=estimator,
+                     r2_overall=1.0 - rss.sum() / ss.sum(), rel_err_persistence=sk.get("persistence"),
+                     rel_err_var1=sk.get("var1"), rss=rss, rank=design.rank, estimator=estimator,
                      memory=mem, alpha_max=amax, n_samples=K, alpha_modes=modes, alpha_mode_deviance=dev,
                      alpha_mode_A=mode_A, alpha_ambiguous=ambiguous, lag2_weight=lag2_weight(alpha),
-                     rel_err_persistence_channels=rel_ch, hf_score=hf, quality=quality, lam=lam_used)
+                     rel_err_persistence_channels=rel_ch, hf_score=hf, quality=quality, lam=lam_used,
+                     coupling=coupling, penalty=cp.lam, penalty_rel=cp.lam / design.mean_square,
+                     lasso_penalty=cp.lasso_lam,
+                     rel_err_linear=sk.get("linear"), rel_err_uncoupled=sk.get("uncoupled"),
+                     rel_err_linear_channels=sk.get("linear_channels"),
+                     rel_err_uncoupled_channels=sk.get("uncoupled_channels"),
+                     rel_err_var1_channels=sk.get("var1_channels"))
 
 
-def _holdout_errors(x, estimator, amax, level, design, train, red_tr):
-    """One-step errors on ``x[K_tr:]`` of the model fitted on ``x[:K_tr]``, vs persistence and VAR(1).
+def _holdout_errors(x, estimator, coupling, amax, level, design, train, red_tr) -> dict:
+    """One-step errors on ``x[K_tr:]`` of the model fitted on ``x[:K_tr]``, against the predictors without coupling.
 
-    Returns the pooled ratios to persistence and VAR(1) and the per-channel ratio to persistence.
+    The model is :func:`fit_window` of the training part (the same estimator
+    and coupling, its penalty validated inside the training part).  The
+    predictors: persistence ``x̂[k] = x[k−1]``; linear extrapolation
+    ``2x[k−1] − x[k−2]`` (the DTLFON with α = 2, A = 0: no parameters); the
+    uncoupled model of the training part (its orders, diagonal ``A`` by least
+    squares); and a ridge VAR(1) ``x̂[k] = Â x[k−1]`` (off-diagonal ridge,
+    penalty by forward validation in the training part).  Returns the pooled
+    and per-channel ratios ``‖e_model‖/‖e_predictor‖``.
     """
     K_tr = train.K
     try:
-        alpha, A, _, _, _, _ = _alpha_A(train, red_tr, x[:K_tr], estimator, amax, False, level)
+        lam_tr, alpha_unc, D_unc = _penalty(train, red_tr, x[:K_tr], estimator, coupling, amax, diff_from=design)
+        cp = _couple(train, red_tr, x[:K_tr], estimator, coupling, amax, False, level, lam_tr, diff_from=design)
     except EstimationError as exc:
         raise EstimationError(f"in the training part of the holdout split: {exc}", exc.channels) from None
-    D = design.diff(alpha)[:, K_tr - 1 :]  # Δ^α x[k], k = K_tr … K−1, with every earlier sample
     Xp = x[K_tr - 1 : -1]  # x[k−1]
-    e_model = D - A @ Xp.T
+    e_model = cp.D[:, K_tr - 1 :] - cp.A @ Xp.T  # Δ^α x[k], k = K_tr … K−1, every earlier sample
+    A_unc = train.coupling(D_unc[:, : K_tr - 1], np.inf)
+    e_unc = D_unc[:, K_tr - 1 :] - A_unc @ Xp.T
     e_pers = (x[K_tr:] - Xp).T
-    A_var = train.coupling(x[1:K_tr].T)  # minimum-norm least squares, as numpy.linalg.lstsq
+    e_lin = (x[K_tr:] - 2.0 * Xp + x[K_tr - 2 : -2]).T
+    Yv = x[1:K_tr].T  # VAR(1) targets x[k], k = 1 … K_tr − 1
+    A_var = train.coupling(Yv, _validated_ridge(train, Yv, _ridge_lams(train)[1:]))
     e_var = (x[K_tr:] - Xp @ A_var.T).T
-    sm = np.einsum("ik,ik->i", e_model, e_model)
-    sp = np.einsum("ik,ik->i", e_pers, e_pers)
-    nm = np.sqrt(sm.sum())
+    sq = {k: np.einsum("ik,ik->i", e, e) for k, e in
+          (("model", e_model), ("persistence", e_pers), ("linear", e_lin), ("uncoupled", e_unc), ("var1", e_var))}
+    out = {}
     with np.errstate(divide="ignore", invalid="ignore"):
-        rel_p = nm / np.sqrt(sp.sum())
-        rel_v = nm / np.linalg.norm(e_var)
-        rel_ch = np.sqrt(sm / sp)
-    rel_ch = np.where(np.isfinite(rel_ch), rel_ch, np.nan)
-    return (float(rel_p) if np.isfinite(rel_p) else None, float(rel_v) if np.isfinite(rel_v) else None, rel_ch)
+        for k in ("persistence", "linear", "uncoupled", "var1"):
+            pooled = np.sqrt(sq["model"].sum() / sq[k].sum())
+            ch = np.sqrt(sq["model"] / sq[k])
+            out[k] = float(pooled) if np.isfinite(pooled) else None
+            out[k + "_channels"] = np.where(np.isfinite(ch), ch, np.nan)
+    return out

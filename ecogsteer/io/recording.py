@@ -67,7 +67,16 @@ _BIDS_TYPES = {
     "RESP": "resp", "TEMP": "temperature", "GSR": "gsr", "REF": "misc", "PD": "misc",
 }
 _NAME_TYPES = ((re.compile(r"^(EKG|ECG)", re.I), "ecg"), (re.compile(r"^EOG", re.I), "eog"),
-               (re.compile(r"^EMG", re.I), "emg"))
+               (re.compile(r"^EMG", re.I), "emg"),
+               # auxiliary inputs, triggers, monitors and unnamed slots that files type as EEG/ECoG
+               (re.compile(r"^DC\d+$", re.I), "misc"),
+               (re.compile(r"^(TRIG|TRIGGER|STI|STIM|STATUS|EVENT|MARK|MARKER|PHOTIC|PHO)\d*$", re.I), "stim"),
+               (re.compile(r"^(SPO2|PULSE|OSAT|PLETH|RESP|THOR|ABD)\d*$|^(PR|HR)$", re.I), "misc"),
+               (re.compile(r"^(N/?A|EMPTY|NONE|UNUSED|-+|\s*)$", re.I), "misc"))
+#: Why :data:`_NAME_TYPES` re-typed a channel, for ``channels.csv``.
+_NAME_REASONS = {"ecg": "electrocardiogram (EKG/ECG by name)", "eog": "electro-oculogram (by name)",
+                 "emg": "electromyogram (by name)", "stim": "trigger or event channel (by name)",
+                 "misc": "auxiliary, monitor or empty channel (DC input, SpO2/pulse, N/A … by name)"}
 _NK_PREFIX = re.compile(r"^POL\s+")
 _DEFAULT_SCALE = {"mat": 1e-6, "mat-v7.3": 1e-6, "rda": 1e-9}
 #: Samples per chunk when a whole recording is scanned for bad channels.
@@ -350,6 +359,18 @@ class Recording:
         chunks = (self.get_data(a, min(a + step, stop)) for a in range(start, stop, step))
         return detect_bad_channels_chunked(chunks, self.channels, **thresholds)
 
+    def excluded_channels(self) -> dict[str, str]:
+        """The file's channels neither used nor bad, ``name -> why`` (their type, and the name rule that set it)."""
+        used = set(self.channels) | set(self.bad_channels)
+        out = {}
+        for name, kind in _effective_types(self.raw).items():
+            if name in used:
+                continue
+            rule = next((k for rx, k in _NAME_TYPES if rx.match(name)), None)
+            out[name] = f"type {kind}" + (f": {_NAME_REASONS[kind]}" if rule == kind and kind in _NAME_REASONS else
+                                          "" if kind not in DATA_CHANNEL_TYPES else " (not among the types used)")
+        return out
+
     def info_summary(self) -> dict:
         """A JSON-ready summary, safe to log or report: no identifiers, no folders."""
         return {
@@ -368,6 +389,7 @@ class Recording:
             "sidecars": list(self.sidecars),
             "soz_channels": list(self.soz_channels),
             "soz_source": self.soz_source,
+            "excluded_channels": self.excluded_channels(),
         }
 
 

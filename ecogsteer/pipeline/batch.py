@@ -41,10 +41,12 @@ MAX_CHANNELS_PER_WINDOW_STABILITY = 16
 _FIELDS = ("t_start", "t_stop", "alpha", "A", "alpha_ci", "alpha_at_bound", "r2",
            "r2_overall", "rel_err_persistence", "rel_err_var1", "rank", "x_end", "reed_radius",
            "long_memory_unstable", "alpha_modes", "alpha_mode_deviance", "n_modes", "alpha_ambiguous",
-           "rel_err_persistence_channels", "hf_score", "mode_index", "mode_A")
+           "rel_err_persistence_channels", "hf_score", "mode_index", "mode_A", "penalty", "penalty_rel",
+           "rel_err_linear", "rel_err_uncoupled", "rel_err_linear_channels", "rel_err_uncoupled_channels",
+           "rel_err_var1_channels")
 
 #: Fields of a chunk present only with some settings (unknown inputs: ``B``, the input summaries, ``λ``).
-_OPTIONAL = ("B", "u_rms", "u_nonzero", "lam")
+_OPTIONAL = ("B", "u_rms", "u_nonzero", "lam", "lasso_penalty")
 
 #: Modes of the profile kept per channel-window (``n_modes`` counts them all).
 MAX_MODES = 4
@@ -159,8 +161,14 @@ def fit_chunk(recording, job: WindowJob, i0: int, i1: int) -> dict:
                 "n_modes": n_modes, "alpha_ambiguous": fit.alpha_ambiguous,
                 "rel_err_persistence_channels": (np.full(n, np.nan) if fit.rel_err_persistence_channels is None
                                                  else fit.rel_err_persistence_channels),
-                "hf_score": fit.hf_score,
+                "hf_score": fit.hf_score, "penalty": fit.penalty, "penalty_rel": fit.penalty_rel,
+                "rel_err_linear": np.nan if fit.rel_err_linear is None else fit.rel_err_linear,
+                "rel_err_uncoupled": np.nan if fit.rel_err_uncoupled is None else fit.rel_err_uncoupled,
+                **{k: np.full(n, np.nan) if getattr(fit, k) is None else getattr(fit, k)
+                   for k in ("rel_err_linear_channels", "rel_err_uncoupled_channels", "rel_err_var1_channels")},
             })
+            if fit.lasso_penalty is not None:
+                rows[-1]["lasso_penalty"] = fit.lasso_penalty
             if fit.lam is not None:
                 rows[-1]["lam"] = fit.lam
             if fit.u is not None:  # unknown inputs: keep B and summaries, not u (as long as the data)
@@ -314,7 +322,9 @@ def _expected_shapes(W: int, n: int) -> dict:
             "rel_err_persistence": (W,), "rel_err_var1": (W,), "rank": (W,), "x_end": (W, n),
             "reed_radius": (W,), "long_memory_unstable": (W,), "alpha_modes": (W, n, MAX_MODES),
             "alpha_mode_deviance": (W, n, MAX_MODES), "n_modes": (W, n), "alpha_ambiguous": (W, n),
-            "rel_err_persistence_channels": (W, n), "hf_score": (W, n)}
+            "rel_err_persistence_channels": (W, n), "hf_score": (W, n), "penalty": (W,), "penalty_rel": (W,),
+            "rel_err_linear": (W,), "rel_err_uncoupled": (W,), "rel_err_linear_channels": (W, n),
+            "rel_err_uncoupled_channels": (W, n), "rel_err_var1_channels": (W, n)}
 
 
 #: Cache arrays not indexed by window (one row per ambiguous channel-window).

@@ -329,10 +329,16 @@ def analyse_estimates(result, *, horizon_seconds: float | None = DEFAULT_HORIZON
                                      states=states, target_state=xd if map_energies else None,
                                      memory=kwargs.get("memory"), t_start=result.t_start, t_stop=result.t_stop,
                                      channels=result.channels, n_jobs=n_jobs)
+    from ..estimation.selection import EDGE_SUPPORT_RULE
+
+    n = len(result.channels)
+    edges = {"pre": pre_m.n_supported_edges, "ictal": ictal_m.n_supported_edges, "possible": n * (n - 1),
+             "rule": EDGE_SUPPORT_RULE}
     source = {"kind": "recording", "recording": result.recording.get("name") if result.recording else None,
               "network": f"pre-ictal model: {pre_m.description}", "target": f"ictal model: {ictal_m.description}",
               "onset": result.onset, "offset": result.offset,
-              "model_warnings": list(pre_m.warnings) + list(ictal_m.warnings)}
+              "model_warnings": list(pre_m.warnings) + list(ictal_m.warnings), "supported_edges": edges,
+              "coupling": result.settings.get("coupling")}
     return analyse_network(pre_m.alpha, pre_m.A, horizon=horizon, channels=result.channels,
                            target=(ictal_m.alpha, ictal_m.A), x0=x0, xd=xd, onset_zone=zone or None, sfreq=sfreq,
                            horizon_seconds=horizon_seconds, source=source, control_map=cmap, **kwargs)
@@ -409,7 +415,7 @@ def control_summary(a: ControlAnalysis) -> dict:
                                                                 "energy_u_tilde", "design_status", "note"]])
     oz = None
     if a.onset_stats or a.onset_zone is not None:
-        oz = {"exploratory": True, "note": EXPLORATORY,
+        oz = {"exploratory": True, "note": EXPLORATORY, "supported_edges": a.source.get("supported_edges"),
               "onset_zone_channels": [] if a.onset_zone is None else
               [c for c, m in zip(a.channels, a.onset_zone) if m],
               "metrics": {k: dict(v.as_dict(), electrodes=_jsonable_table(v.electrodes))

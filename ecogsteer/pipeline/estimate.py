@@ -27,6 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_savez, atomic_write_json, atomic_write_text, npy_file
+from ..estimation.coupling import COUPLING_RULES, SKILL_TIE, check_coupling
 from ..estimation.profile import DEFAULT_ALPHA_MAX
 from ..estimation.wavelet import WAVELET_MEMORY
 from ..estimation.window import (BRANCH_RULES, DEFAULT_LAM_SCALE, QUALITY_FLAGS, QualityThresholds, _frozen,
@@ -36,7 +37,7 @@ from ..io.recording import Recording, read_recording
 from ..io.windows import DEFAULT_HISTORY
 
 __all__ = ["EstimationResult", "estimate_recording", "as_estimation_result", "write_estimates", "channel_table",
-           "quality_summary", "sensitivity_of_change"]
+           "quality_summary", "skill_summary", "sensitivity_of_change", "predictability"]
 
 
 @dataclass(frozen=True)
@@ -119,6 +120,16 @@ class EstimationResult:
         Seizure-onset-zone labels among :attr:`channels`.
     kept_channels : dict
         Channels bad-channel detection flagged but kept (``name -> reason``).
+    penalty, penalty_rel : (W,) or None
+        The ridge penalty ``λ`` of each window's coupling (0: least squares,
+        ``inf``: uncoupled), absolute and relative to the regressors' mean
+        square (``docs/estimation.md`` §11); ``lasso_penalty`` (W,) the lasso
+        weight with ``coupling="lasso"``.
+    rel_err_linear, rel_err_uncoupled : (W,) or None
+        Held-out one-step error relative to linear extrapolation and to the
+        uncoupled model (``coupling_gain = 1/rel_err_uncoupled``).
+    rel_err_linear_channels, rel_err_uncoupled_channels, rel_err_var1_channels : (W, n) or None
+        The same per channel, and against the ridge VAR(1).
     """
 
     alpha: np.ndarray
@@ -164,6 +175,14 @@ class EstimationResult:
     lam: np.ndarray | None = None
     soz_channels: tuple = ()
     kept_channels: dict = field(default_factory=dict)
+    penalty: np.ndarray | None = None
+    penalty_rel: np.ndarray | None = None
+    lasso_penalty: np.ndarray | None = None
+    rel_err_linear: np.ndarray | None = None
+    rel_err_uncoupled: np.ndarray | None = None
+    rel_err_linear_channels: np.ndarray | None = None
+    rel_err_uncoupled_channels: np.ndarray | None = None
+    rel_err_var1_channels: np.ndarray | None = None
 
     def __post_init__(self):
         W, n = np.shape(self.alpha)
@@ -176,7 +195,9 @@ class EstimationResult:
                   "alpha_mode_deviance": (W, n, M), "n_modes": (W, n), "alpha_ambiguous": (W, n),
                   "alpha_branch": (W, n), "alpha_rule": (W, n), "mode_index": (None, 3), "mode_A": (None, n),
                   "lag2_weight": (W, n), "rel_err_persistence_channels": (W, n), "hf_score": (W, n),
-                  "quality": (W, n), "lam": (W,)}
+                  "quality": (W, n), "lam": (W,), "penalty": (W,), "penalty_rel": (W,), "lasso_penalty": (W,),
+                  "rel_err_linear": (W,), "rel_err_uncoupled": (W,), "rel_err_linear_channels": (W, n),
+                  "rel_err_uncoupled_channels": (W, n), "rel_err_var1_channels": (W, n)}
         dtypes = {"alpha_at_bound": bool, "rank": int, "n_modes": int, "alpha_ambiguous": bool,
                   "alpha_branch": np.int8, "alpha_rule": np.int8, "mode_index": int, "quality": np.uint8}
         for key, shape in shapes.items():
@@ -276,7 +297,7 @@ def estimate_recording(path_or_recording, *, window: float = 1.0, step: float | 
                        holdout: float = 0.2, soz=None, thresholds: QualityThresholds | None = None,
                        progress: bool = True, parallel: str = "serial",
                        scheduler: str | None = None, workers: int = 2, cache_dir=None,
-                       chunk_windows: int = 32, spill_dir=None) -> EstimationResult:
+                       chunk_windows: int = 32, spill_dir=None, coupling: str | None = None) -> EstimationResult:
     """Fit a DTLFON to every window of a recording.
 
     The windows are planned once (:func:`ecogsteer.io.windows.plan_windows`),
@@ -297,9 +318,10 @@ def estimate_recording(path_or_recording, *, window: float = 1.0, step: float | 
         Window length and step (s); ``step`` defaults to ``window``.
     channels, n_channels, sfreq
         Passed to :func:`~ecogsteer.io.recording.read_recording` (file paths only).
-    estimator, memory, alpha_max, unknown_inputs, n_inputs, lam, lam_scale, ci, holdout
+    estimator, memory, alpha_max, unknown_inputs, n_inputs, lam, lam_scale, ci, holdout, coupling
         Passed to :func:`~ecogsteer.estimation.window.fit_window` (``lam=None``: the
-        scale-free ``λ = lam_scale · σ̂``; ``lam=0.5`` the published absolute weight).
+        scale-free ``λ = lam_scale · σ̂``; ``lam=0.5`` the published absolute weight;
+        ``coupling=None``: ``"auto"`` for the profile estimator, ``"ls"`` for the wavelet one).
     history : float or "window"
         Seconds of samples before each window used as memory; default
         ``"window"`` (as long as the window, where the recording has them).
@@ -351,7 +373,8 @@ def estimate_recording(path_or_recording, *, window: float = 1.0, step: float | 
     if onset is not None or offset is not None:
         rec = replace(rec, onset=rec.onset if onset is None else float(onset),
                       offset=rec.offset if offset is None else float(offset))
-    fit_kwargs = {"estimator": estimator, "memory": memory, "alpha_max": alpha_max,
+    coupling = check_coupling(coupling, estimator)
+    fit_kwargs = {"estimator": estimator, "memory": memory, "alpha_max": alpha_max, "coupling": coupling,
                   "unknown_inputs": unknown_inputs, "n_inputs": n_inputs, "lam": lam, "lam_scale": lam_scale,
                   "ci": ci, "holdout": holdout}
     used, job, _ = prepare_job(rec, window=window, step=step, history=history,
@@ -374,7 +397,8 @@ def estimate_recording(path_or_recording, *, window: float = 1.0, step: float | 
                     "lam_rule": (("absolute" if lam is not None else f"scale-free: {lam_scale:g} x robust residual SD")
                                  if unknown_inputs else None),
                     "lam_scale": float(lam_scale) if unknown_inputs and lam is None else None,
-                    "ci_level": 0.95 if ci else None, "mode_level": 0.95,
+                    "ci_level": 0.95 if ci else None, "mode_level": 0.95, "coupling": coupling,
+                    "coupling_rule": COUPLING_RULES[coupling],
                     "holdout": float(holdout), "quality_thresholds": asdict(th),
                     "branch_rule": "continuity: median of up to 2 unambiguous windows on each side within 10 windows"}
         return as_estimation_result(est, used, job, settings, thresholds=th, consume=True,
@@ -557,7 +581,7 @@ def as_estimation_result(est: dict, recording: Recording, job, settings: dict,
     rel_ch = est["rel_err_persistence_channels"] if held else None
     quality = quality_flags(ambiguous=ambiguous, at_bound=at_bound, alpha=alpha, r2=est["r2"],
                             rel_err_persistence=rel_ch, hf=est["hf_score"], estimator=estimator,
-                            thresholds=thresholds)
+                            thresholds=thresholds, rel_err_linear=est["rel_err_linear_channels"] if held else None)
     plan = job.plan
     return EstimationResult(
         alpha=alpha, A=A, A_plus_diag_alpha=A_plus,
@@ -575,7 +599,10 @@ def as_estimation_result(est: dict, recording: Recording, job, settings: dict,
         n_modes=est["n_modes"], alpha_ambiguous=ambiguous, alpha_branch=choice, alpha_rule=rule,
         mode_index=est["mode_index"], mode_A=est["mode_A"], lag2_weight=lag2_weight(alpha),
         rel_err_persistence_channels=rel_ch, hf_score=est["hf_score"], quality=quality, lam=est.get("lam"),
-        soz_channels=plan.soz_channels, kept_channels=dict(plan.kept_channels))
+        soz_channels=plan.soz_channels, kept_channels=dict(plan.kept_channels),
+        penalty=est["penalty"], penalty_rel=est["penalty_rel"], lasso_penalty=est.get("lasso_penalty"),
+        **{k: est[k] if held else None for k in ("rel_err_linear", "rel_err_uncoupled", "rel_err_linear_channels",
+                                                 "rel_err_uncoupled_channels", "rel_err_var1_channels")})
 
 
 def _alt_alpha(result: EstimationResult) -> np.ndarray:
@@ -588,18 +615,37 @@ def _alt_alpha(result: EstimationResult) -> np.ndarray:
     return np.where(result.n_modes > 1, alt, np.nan) if result.n_modes is not None else alt
 
 
+#: The pooled held-out errors of ``estimation.json``; the first two follow the contract's ``r2`` in ``windows.csv``.
+_POOLED_ERRORS = ("rel_err_persistence", "rel_err_var1", "rel_err_linear", "rel_err_uncoupled")
+
+
+def _csv_tail(result: EstimationResult) -> dict:
+    """The last columns of ``windows.csv`` (issue 20): the other held-out errors, the coupling's gain and penalty."""
+    out = {}
+    for k in ("rel_err_linear", "rel_err_uncoupled"):
+        if getattr(result, k) is not None:
+            out[k] = np.asarray(getattr(result, k), float)
+    if result.rel_err_uncoupled is not None:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            out["coupling_gain"] = 1.0 / np.asarray(result.rel_err_uncoupled, float)
+    if result.penalty_rel is not None:
+        out["penalty_rel"] = np.asarray(result.penalty_rel, float)  # inf: no coupling kept
+    return out
+
+
 def _num(v) -> str:
     return repr(float(v)) if np.isfinite(v) else ""
 
 
 def _csv_head(result: EstimationResult) -> tuple[list[str], list[str]]:
     """The optional error columns present and the header row of ``windows.csv``."""
-    extra = [k for k in ("rel_err_persistence", "rel_err_var1") if getattr(result, k) is not None]
+    extra = [k for k in _POOLED_ERRORS[:2] if getattr(result, k) is not None]
     ch = result.channels
     head = ["index", "t_start", "t_stop", *[f"alpha_{c}" for c in ch], "r2", *extra]
     if result.alpha_ci is not None:
         head += [f"alpha_lo_{c}" for c in ch] + [f"alpha_hi_{c}" for c in ch]
     head += [f"alpha_alt_{c}" for c in ch] + [f"r2_{c}" for c in ch] + [f"flags_{c}" for c in ch] + ["n_flagged"]
+    head += list(_csv_tail(result))
     return extra, head
 
 
@@ -627,6 +673,11 @@ def _csv_parts(result: EstimationResult, block: int = 256):
         return [repr(v) for v in np.asarray(arr, float).tolist()]
 
     alt_all = _alt_alpha(result)
+    tail = _csv_tail(result)
+
+    def tail_cells(key, arr):  # errors: empty where not finite; the penalty as written (inf: no coupling)
+        return [repr(v) if (math.isfinite(v) or key == "penalty_rel") else "" for v in arr.tolist()]
+
     for b0 in range(0, result.n_windows, block):
         b1 = min(result.n_windows, b0 + block)
         q, alt, alpha, r2 = q_all[b0:b1], alt_all[b0:b1], np.asarray(result.alpha[b0:b1]), np.asarray(result.r2[b0:b1])
@@ -634,12 +685,14 @@ def _csv_parts(result: EstimationResult, block: int = 256):
         n_flagged = np.count_nonzero(q, axis=1).tolist()
         t0, t1, r2o = reprs(result.t_start[b0:b1]), reprs(result.t_stop[b0:b1]), reprs(result.r2_overall[b0:b1])
         ex = [reprs(getattr(result, k)[b0:b1]) for k in extra]
+        tl = [tail_cells(key, arr[b0:b1]) for key, arr in tail.items()]
         for j in range(b1 - b0):
             row = [b0 + j, t0[j], t1[j], *reprs(alpha[j]), r2o[j], *(e[j] for e in ex)]
             if ci is not None:
                 row += nums(ci[j, :, 0]) + nums(ci[j, :, 1])
             row += nums(alt[j]) + reprs(r2[j])
             row += [flags[v] for v in q[j].tolist()] + [n_flagged[j]]
+            row += [t[j] for t in tl]
             wr.writerow(row)
         yield buf.getvalue()
         buf.seek(0)
@@ -664,6 +717,7 @@ def _csv_reference(result: EstimationResult) -> str:
             row += [_num(v) for v in result.alpha_ci[i, :, 0]] + [_num(v) for v in result.alpha_ci[i, :, 1]]
         row += [_num(v) for v in alt[i]] + [repr(float(v)) for v in result.r2[i]]
         row += ["|".join(flag_names(v)) for v in q[i]] + [int(np.count_nonzero(q[i]))]
+        row += [repr(float(v[i])) if key == "penalty_rel" else _num(v[i]) for key, v in _csv_tail(result).items()]
         wr.writerow(row)
     return buf.getvalue()
 
@@ -672,8 +726,11 @@ def channel_table(result: EstimationResult) -> list[dict]:
     """One row per channel of the file that was considered: onset-zone label, status and summaries.
 
     Analysed channels carry the median and quartiles of α, the fraction of
-    windows with each quality flag, the median R² and held-out error relative
-    to persistence; dropped channels carry their reason.
+    windows with each quality flag, the median R² and held-out errors relative
+    to persistence, linear extrapolation, the uncoupled model and the ridge
+    VAR(1); dropped channels (bad by the file or by detection: flat,
+    step-like, quantised, …) and excluded ones (their type, or a name that
+    says DC input, trigger, EKG, empty slot …) carry their reason.
     """
     rows = []
     soz = set(result.soz_channels) | set(result.recording.get("soz_channels", ()))
@@ -689,12 +746,15 @@ def channel_table(result: EstimationResult) -> list[dict]:
         for k, name in enumerate(QUALITY_FLAGS):
             row[f"frac_{name}"] = float(np.mean(q[:, j] >> k & 1))
         row["r2_median"] = float(np.median(result.r2[:, j]))
-        rel = result.rel_err_persistence_channels
-        row["rel_err_persistence_median"] = float(np.nanmedian(rel[:, j])) if rel is not None and \
-            np.any(np.isfinite(rel[:, j])) else float("nan")
+        for key in ("persistence", "linear", "uncoupled", "var1"):
+            rel = getattr(result, f"rel_err_{key}_channels")
+            row[f"rel_err_{key}_median"] = float(np.nanmedian(rel[:, j])) if rel is not None and \
+                np.any(np.isfinite(rel[:, j])) else float("nan")
         rows.append(row)
     for c, why in result.bad_channels.items():
         rows.append({"channel": c, "status": "dropped", "soz": c in soz, "detection": why})
+    for c, why in (result.recording.get("excluded_channels") or {}).items():  # by type or name: never analysed
+        rows.append({"channel": c, "status": "excluded", "soz": c in soz, "detection": why})
     return rows
 
 
@@ -715,6 +775,67 @@ def _channels_csv(result: EstimationResult) -> str:
             out.append(v)
         wr.writerow(out)
     return buf.getvalue()
+
+
+_PREDICTORS = {"persistence": "persistence", "linear": "linear extrapolation", "uncoupled": "the uncoupled model",
+               "var1": "a ridge VAR(1)"}
+
+
+def _finite_median(v) -> float | None:
+    """The median of the finite values (None without any): penalties are ``inf`` where no coupling was kept."""
+    if v is None:
+        return None
+    v = np.asarray(v, float)
+    v = v[np.isfinite(v)]
+    return float(np.median(v)) if v.size else None
+
+
+def skill_summary(result: EstimationResult) -> dict | None:
+    """Which predictor wins on the held-out samples, and whether the data support the coupling (JSON-ready).
+
+    ``median_rel_err[p]`` is the median over windows of the model's held-out
+    one-step error relative to predictor ``p`` (< 1: the model predicts
+    better); ``best`` is the predictor (``"model"`` included) with the least
+    error; ``loses_to`` lists the predictors that beat the model, those
+    without parameters (persistence, linear extrapolation) first;
+    ``coupling_gain_median`` is the median of uncoupled error ÷ model error,
+    and ``windows_uncoupled`` the fraction of windows whose penalty chose no
+    coupling; ``penalty_rel_median`` the median ``ρ`` of the others.  ``verdict`` says it in one sentence.  None without held-out errors.
+    """
+    if result.rel_err_persistence is None:
+        return None
+    med = {}
+    for key in _PREDICTORS:
+        v = getattr(result, f"rel_err_{key}")
+        if v is not None and np.any(np.isfinite(v)):
+            med[key] = float(np.nanmedian(v))
+    errors = {"model": 1.0, **{k: 1.0 / v for k, v in med.items() if v > 0}}  # in units of the model's error
+    best = min(errors, key=errors.get)
+    if errors[best] >= 1.0 / (1.0 + SKILL_TIE):  # within the tie tolerance of the model's own error
+        best = "model"
+    # a loss to a predictor without parameters is any loss; to the uncoupled model (which the model is, where
+    # its penalty kept no coupling) and the VAR(1), one beyond the tie tolerance
+    loses = [k for k in _PREDICTORS if k in med and med[k] > (1.0 if k in ("persistence", "linear") else 1.0 + SKILL_TIE)]
+    gain = 1.0 / med["uncoupled"] if med.get("uncoupled", 0) > 0 else None
+    unc = None if result.penalty is None else float(np.mean(~np.isfinite(result.penalty)))
+    coupling = result.settings.get("coupling")
+    parts = [f"{_PREDICTORS[k]} {v:.3g}×" for k, v in med.items()]
+    if not loses:
+        verdict = "The models predict held-out samples at least as well as every predictor without coupling"
+    else:
+        verdict = "The models predict held-out samples worse than " + " and ".join(_PREDICTORS[k] for k in loses)
+    verdict += f" (model error relative to {', '.join(parts)}; medians over windows)."
+    if gain is not None:
+        if gain > 1.0 and (unc is None or unc < 0.5):
+            verdict += f" The coupling improves on the uncoupled model by a factor {gain:.3g}."
+        else:
+            verdict += (f" The data support little coupling: the coupling's gain over the uncoupled model is {gain:.3g}"
+                        + (f" and the validated penalty chose no coupling in {100 * unc:.0f} % of windows." if unc
+                           is not None else "."))
+    return {"median_rel_err": med, "best": best, "loses_to": loses, "coupling_gain_median": gain,
+            "windows_uncoupled": unc, "coupling": coupling,
+            "penalty_rel_median": _finite_median(result.penalty_rel),
+            "verdict": verdict}
 
 
 def quality_summary(result: EstimationResult) -> dict:
@@ -766,7 +887,9 @@ def write_estimates(out_dir, result: EstimationResult) -> dict:
     for key in ("alpha_ci", "rel_err_persistence", "rel_err_var1", "B", "u_rms", "u_nonzero", "reed_radius",
                 "long_memory_unstable", "alpha_mle", "alpha_modes", "alpha_mode_deviance", "n_modes",
                 "alpha_ambiguous", "alpha_branch", "alpha_rule", "mode_index", "mode_A", "lag2_weight",
-                "rel_err_persistence_channels", "hf_score", "quality", "lam"):
+                "rel_err_persistence_channels", "hf_score", "quality", "lam", "penalty", "penalty_rel",
+                "lasso_penalty", "rel_err_linear", "rel_err_uncoupled", "rel_err_linear_channels",
+                "rel_err_uncoupled_channels", "rel_err_var1_channels"):
         if getattr(result, key) is not None:
             arrays[key] = getattr(result, key)
     for key in ("onset", "offset"):
@@ -783,9 +906,10 @@ def write_estimates(out_dir, result: EstimationResult) -> dict:
         "r2_overall_median": float(np.median(result.r2_overall)),
         "quality": quality_summary(result),
     }
-    for key in ("rel_err_persistence", "rel_err_var1"):
+    for key in _POOLED_ERRORS:
         if getattr(result, key) is not None:
-            summary[f"{key}_median"] = float(np.median(getattr(result, key)))
+            summary[f"{key}_median"] = float(np.nanmedian(getattr(result, key)))
+    summary["skill"] = skill_summary(result)
     return {
         "estimates": atomic_savez(out / "estimates.npz", **arrays),
         "windows": atomic_write_text(out / "windows.csv", _csv_parts(result)),
@@ -907,3 +1031,120 @@ def sensitivity_of_change(recording: Recording, *, window: float, step: float | 
                      "flagged": float(np.mean(flagged)), "pre": models["pre"].description,
                      "ictal": models["ictal"].description})
     return rows
+
+
+def predictability(recording, result: EstimationResult, windows, horizon: int, *, preprocessing=None,
+                   label: str = "") -> dict:
+    """Multi-step skill of the windows' models and their predictability horizon.
+
+    From the end of every window ``w`` in ``windows``, the window's model
+    ``(α_w, A_w)`` runs free for ``horizon`` steps, its memory the recorded
+    past (the window and its history; :func:`ecogsteer.core.model.forecast`),
+    and is compared with the recorded continuation, as are persistence
+    (``x̂[k] = x[0]``) and the uncoupled model of the same window (the same
+    estimator, diagonal ``A``, :func:`~ecogsteer.estimation.window.fit_window`
+    with ``coupling="uncoupled"``).  The windows are read again with the run's
+    plan (the same preprocessing; each window's data are centred by the
+    window's own mean, as for the fit), extended by ``horizon`` samples.
+
+    The error at lead ``h`` is pooled over the windows,
+    ``r(h) = sqrt(Σ_w ‖x̂_w[h] − x_w[h]‖² / Σ_w ‖x̃_w[h] − x_w[h]‖²)`` for a
+    reference ``x̃``; the **predictability horizon** is the last lead before
+    the first at which the model loses: ``r(h) ≥ 1`` against persistence, or
+    ``r(h) > 1 + SKILL_TIE`` against the uncoupled model (a tie, where the
+    penalty chose no coupling, is not a loss); ``beyond``: no loss within ``horizon``.
+    ``horizon_persistence`` is the same against persistence alone.
+
+    Parameters
+    ----------
+    recording : Recording
+        The recording the result was estimated from.
+    result : EstimationResult
+    windows : sequence of int
+        Indices of the windows (e.g. a selected model's).
+    horizon : int
+        Leads forecast, in steps (samples after resampling).
+    preprocessing : Preprocessing, optional
+        The run's (default: :class:`~ecogsteer.preprocessing.preprocess.Preprocessing`).
+    label : str
+        A name for the windows (e.g. ``"pre"``), kept in the result.
+
+    Returns
+    -------
+    dict
+        JSON-ready: ``leads`` (1 … H), ``seconds``, ``rel_err_persistence``
+        and ``rel_err_uncoupled`` per lead, ``windows`` (used), ``horizon``
+        and ``horizon_seconds`` (None with no windows), ``beyond``,
+        ``horizon_persistence`` (``_seconds``, ``beyond_persistence``), ``label``.
+    """
+    from .batch import prepare_job
+    from ..core.model import forecast
+    from ..estimation.window import fit_window
+    from ..io.windows import _generate
+    from ..preprocessing.preprocess import Preprocessing
+
+    H = int(horizon)
+    if H < 1 or H != horizon:
+        raise ValueError(f"horizon must be a positive integer, got {horizon!r}")
+    s = result.settings
+    prep = Preprocessing() if preprocessing is None else preprocessing
+    src, job, _ = prepare_job(recording, window=s["window"], step=s["step"], history=s["history"],
+                              preprocessing=prep, fit_kwargs={}, t_min=s.get("t_min"), t_max=s.get("t_max"))
+    plan = job.plan
+    if tuple(plan.channels) != tuple(result.channels) or plan.n_windows != result.n_windows:
+        raise ValueError(f"{recording.name}: the windows planned again ({plan.n_windows}, {len(plan.channels)} "
+                         f"channels) are not the result's ({result.n_windows}, {len(result.channels)}): were the "
+                         "settings changed?")
+    idx = np.unique(np.asarray(list(windows), int))
+    up, down = plan.ratio
+    ext = replace(plan, starts=plan.starts[idx], stops=np.minimum(plan.stops[idx] + -(-H * down // up), plan.n_samples),
+                  preprocessing=replace(plan.preprocessing, demean=False))
+    fit_kw = {k: s[k] for k in ("estimator", "alpha_max") if k in s}
+    if s.get("memory") is not None:
+        fit_kw["memory"] = s["memory"]
+    sq = {k: np.zeros(H) for k in ("model", "persistence", "uncoupled")}
+    count = np.zeros(H, int)
+    used = []
+    for j, w in enumerate(_generate(src, ext, 0, idx.size)):
+        wi = int(idx[j])
+        K = int((plan.stops[wi] - plan.starts[wi]) * up // down)
+        data = w.data
+        mu = data[:K].mean(axis=0)
+        x = data - mu
+        hist = None if w.history is None else w.history - mu
+        past = x[:K] if hist is None else np.vstack([hist, x[:K]])
+        h = min(H, x.shape[0] - K)
+        if h < 1:
+            continue
+        truth = x[K : K + h]
+        unc = fit_window(x[:K], history=hist, coupling="uncoupled", ci=False, holdout=0, **fit_kw)
+        for key, pred in (("model", forecast((result.alpha[wi], result.A[wi]), past, h)[1:]),
+                          ("persistence", np.broadcast_to(past[-1], truth.shape)),
+                          ("uncoupled", forecast((unc.alpha, unc.A), past, h)[1:])):
+            sq[key][:h] += np.einsum("kj,kj->k", pred - truth, pred - truth)
+        count[:h] += 1
+        used.append(wi)
+    leads = np.arange(1, H + 1)
+    ok = count > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rel = {k: np.where(ok, np.sqrt(sq["model"] / sq[k]), np.nan) for k in ("persistence", "uncoupled")}
+    last = int(np.flatnonzero(ok)[-1]) + 1 if ok.any() else 0
+
+    def first_loss(lose):  # the predictability horizon: the last lead before the first loss
+        f = np.flatnonzero(ok & lose)
+        return (int(f[0]) if f.size else last), not f.size
+
+    with np.errstate(invalid="ignore"):
+        bad_p = (rel["persistence"] >= 1) | ~np.isfinite(rel["persistence"])
+        # a tie with the uncoupled model (the penalty chose no coupling: the same forecast) is not a loss
+        bad_u = (rel["uncoupled"] > 1 + SKILL_TIE) | ~np.isfinite(rel["uncoupled"])
+    hz, beyond = first_loss(bad_p | bad_u)
+    hp, beyond_p = first_loss(bad_p)
+    fs = float(plan.sfreq_out)
+    some = bool(used)
+    return {"label": label, "windows": used, "leads": leads[ok].tolist(), "seconds": (leads[ok] / fs).tolist(),
+            "rel_err_persistence": rel["persistence"][ok].tolist(), "rel_err_uncoupled": rel["uncoupled"][ok].tolist(),
+            "horizon": hz if some else None, "horizon_seconds": hz / fs if some else None,
+            "beyond": some and beyond, "horizon_persistence": hp if some else None,
+            "horizon_persistence_seconds": hp / fs if some else None, "beyond_persistence": some and beyond_p,
+            "max_lead": last, "sfreq": fs}

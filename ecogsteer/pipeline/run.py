@@ -121,6 +121,11 @@ def _preprocessing(spec):
                          drop_extreme=spec.drop_extreme, keep_soz=spec.keep_soz)
 
 
+#: What run.json keeps of a model's predictability (the per-lead curves are in the report).
+_PREDICTABILITY_KEYS = ("horizon", "horizon_seconds", "beyond", "horizon_persistence", "horizon_persistence_seconds",
+                        "beyond_persistence", "max_lead", "windows")
+
+
 def _estimate_recordings(p: Pipeline, recordings, out: Path, *, parallel, scheduler, workers, progress,
                          use_cache, rerun=None, stage_dir: Path | None = None, spill_dir=None) -> dict:
     """The estimate and select stages, for every recording.
@@ -131,15 +136,16 @@ def _estimate_recordings(p: Pipeline, recordings, out: Path, *, parallel, schedu
     ``out/.cache/<name>/``.  With ``spill_dir``, the large arrays of every
     recording's result are memory maps of files there (valid while it exists).
     """
-    from ..estimation.selection import select_models
+    from ..estimation.selection import EDGE_SUPPORT_RULE, select_models
     from ..viz import rerun as rrv
-    from .estimate import estimate_recording, quality_summary, sensitivity_of_change, write_estimates
+    from .estimate import (estimate_recording, predictability, quality_summary, sensitivity_of_change, skill_summary,
+                           write_estimates)
 
     results = {}
     e, sel = p.estimate, p.select
     pre, ictal = sel.at("pre"), sel.at("ictal")
     fit = dict(memory=e.memory, alpha_max=e.alpha_max, unknown_inputs=e.unknown_inputs, lam=e.lam,
-               lam_scale=e.lam_scale, ci=e.ci, thresholds=e.thresholds)
+               lam_scale=e.lam_scale, ci=e.ci, thresholds=e.thresholds, coupling=e.coupling)
     for name, spec, rec in recordings:
         result = estimate_recording(
             rec, window=p.windows.length, step=p.windows.step, history=p.windows.history,
@@ -162,7 +168,9 @@ def _estimate_recordings(p: Pipeline, recordings, out: Path, *, parallel, schedu
                                  "channels": list(result.channels), "A_plus_diag_alpha": m.A_plus_diag_alpha,
                                  "lag2_weight": m.lag2_weight, "alpha_spread": m.alpha_spread,
                                  "n_used": m.n_used, "flagged": m.flagged, "ambiguous": m.ambiguous,
-                                 "warnings": list(m.warnings), "sfreq": result.sfreq}
+                                 "warnings": list(m.warnings), "sfreq": result.sfreq,
+                                 "edge_support": m.edge_support, "supported_edges": m.supported_edges,
+                                 "n_supported_edges": m.n_supported_edges}
             if p.sensitivity.enabled:
                 sensitivity = sensitivity_of_change(
                     rec, window=p.windows.length, step=p.windows.step, history=p.windows.history,
@@ -170,18 +178,25 @@ def _estimate_recordings(p: Pipeline, recordings, out: Path, *, parallel, schedu
                     how=sel.how, estimators=p.sensitivity.estimators, bands=p.sensitivity.bands,
                     windows=p.sensitivity.windows, base=result, onset=result.onset, offset=result.offset,
                     **{k: v for k, v in fit.items() if k != "thresholds"}, holdout=0.2)
+        if selected:  # multi-step skill of the models' windows, up to the longest steering horizon
+            H = max([sp.horizon or 100 for sp in p.steer if sp.source == "selected"] or [int(round(result.sfreq))])
+            for key, m in selected.items():
+                m["predictability"] = predictability(rec, result, m["windows"], H,
+                                                     preprocessing=_preprocessing(p.preprocess), label=key)
         root = rrv._root(name)
         _log_recording(rerun, rec, result, selected, root=root)
         if selected:
             for key in ("pre", "ictal"):
-                rrv.log_network(rerun, f"{root}/network/{key}", selected[key]["A"], list(result.channels))
+                rrv.log_network(rerun, f"{root}/network/{key}", selected[key]["A"], list(result.channels),
+                                supported=selected[key]["supported_edges"], support_rule=EDGE_SUPPORT_RULE)
         estimates = {"t_start": result.t_start, "t_stop": result.t_stop, "alpha": result.alpha, "A": result.A,
                      "r2": result.r2_overall, "r2_channels": result.r2, "channels": list(result.channels),
                      "sfreq": result.sfreq, "reed_radius": result.reed_radius,
                      "soz_channels": list(result.soz_channels), "estimator": e.estimator,
-                     "quality_summary": quality_summary(result)}
+                     "quality_summary": quality_summary(result), "coupling": result.settings.get("coupling")}
         for key in ("alpha_ci", "long_memory_unstable", "alpha_modes", "alpha_ambiguous", "alpha_mle",
                     "quality", "hf_score", "rel_err_persistence", "rel_err_var1", "rel_err_persistence_channels",
+                    "rel_err_linear", "rel_err_uncoupled", "penalty", "penalty_rel",
                     "lag2_weight", "A_plus_diag_alpha", "alpha_rule"):
             if getattr(result, key) is not None:
                 estimates[key] = getattr(result, key)
@@ -189,8 +204,13 @@ def _estimate_recordings(p: Pipeline, recordings, out: Path, *, parallel, schedu
             "run": {"file": rec.name, "windows": result.n_windows, "channels": list(result.channels),
                     "bad_channels": dict(result.bad_channels), "kept_channels": dict(result.kept_channels),
                     "soz_channels": list(result.soz_channels), "quality": quality_summary(result),
+                    "skill": skill_summary(result), "coupling": result.settings.get("coupling"),
                     "models": {k: {"description": v["description"], "flagged": v["flagged"],
-                                   "ambiguous": v["ambiguous"], "warnings": v["warnings"]}
+                                   "ambiguous": v["ambiguous"], "warnings": v["warnings"],
+                                   "supported_edges": v["n_supported_edges"],
+                                   "edge_support_rule": EDGE_SUPPORT_RULE,
+                                   "predictability": {k2: v["predictability"][k2] for k2 in _PREDICTABILITY_KEYS}
+                                   if v.get("predictability") else None}
                                for k, v in (selected or {}).items()},
                     "files": [str(f.relative_to(stage_dir)) for f in files.values()]},
             "recording": dict(result.recording, bad_channels=dict(result.bad_channels),
@@ -232,9 +252,10 @@ def _onset_signals(rec, result, max_samples: int = 6000) -> dict | None:
 
 
 def _log_recording(stream, rec, result, selected=None, root: str = ""):
-    """Raw signals in µV (decimated for display past 2·10⁶ values), α(t) with its flags, A(t), stability and
-    the windows the models came from, to Rerun under ``root``."""
+    """Raw signals in µV (decimated for display past 2·10⁶ values), α(t) with its flags, A(t), stability,
+    the windows the models came from and the held-out skill, to Rerun under ``root``."""
     from ..viz import rerun as rrv
+    from .estimate import skill_summary
 
     if stream is None:
         return
@@ -263,6 +284,12 @@ def _log_recording(stream, rec, result, selected=None, root: str = ""):
                           offset=result.offset)
     if selected:
         rrv.log_model_windows(stream, result.t_start, result.t_stop, selected, sfreq=result.sfreq, root=root)
+    skill = skill_summary(result)
+    if skill is not None:
+        errors = {k: getattr(result, f"rel_err_{k}") for k in ("persistence", "linear", "uncoupled", "var1")
+                  if getattr(result, f"rel_err_{k}") is not None}
+        rrv.log_skill(stream, result.t_start, errors, sfreq=result.sfreq, verdict=skill["verdict"],
+                      loses=bool(set(skill["loses_to"]) & {"persistence", "linear"}), root=root)
 
 
 # --------------------------------------------------------------------------- steering
@@ -285,6 +312,29 @@ def _x_from(value, which, models, n, where):
             raise PipelineError(f'{where}: x0/xd = "{value}" needs a pipeline with data')
         return np.asarray(models[value]["state"], float)
     raise PipelineError(f'{where}: x0/xd must be "pre", "ictal", "zeros", "ones" or a list, got {value!r}')
+
+
+def _note_predictability(result, model: dict) -> None:
+    """Add the original network's predictability horizon to a steering summary, and say so in its message
+    when the steering horizon exceeds it (the status is unchanged: it is a statement about the model)."""
+    pr = model.get("predictability")
+    if not pr or pr.get("horizon") is None:
+        return
+    s = result.summary
+    h, beyond = int(pr["horizon"]), bool(pr["beyond"])
+    s["predictability_horizon"], s["predictability_horizon_seconds"] = h, pr["horizon_seconds"]
+    s["predictability_beyond"] = beyond
+    s["predictability_horizon_persistence"] = pr["horizon_persistence"]
+    s["predictability_beyond_persistence"] = bool(pr["beyond_persistence"])
+    T = int(result.problem.horizon)
+    if T > h and not beyond:
+        fs = pr.get("sfreq")
+        sec = (lambda k: f" ({k / fs:.3g} s)") if fs else (lambda k: "")
+        note = (f"The horizon of {T} steps{sec(T)} exceeds the predictability horizon of the original network's "
+                f"model, {h} steps{sec(h)}: beyond it the model's free-run forecasts of the recording are worse "
+                "than persistence or the uncoupled model, so the steering acts on dynamics the data do not "
+                "support that far.")
+        s["message"] = (s.get("message", "").rstrip() + " " + note).strip()
 
 
 def _problems(p: Pipeline, spec, selected: dict):
@@ -559,15 +609,20 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
                         origin[spec.name if len(selected) == 1 else f"{rec_name}_{spec.name}"] = rec_name
             for _spec, name, problem, graph, chans, *warned in problems:
                 result = steer(problem)
+                rec_name = origin.get(name)
+                if rec_name:
+                    _note_predictability(result, selected[rec_name]["ictal" if _spec.reverse else "pre"])
                 folder = stage_dir if single else confine(stage_dir, name)
                 files = write_steering(folder, result)
                 run["steering"][name] = {k: result.summary[k] for k in (
                     "status", "final_error", "final_error_bound", "reachability_rank", "parameters_feasible",
                     "state_reachable", "energy_u", "energy_u_tilde", "A_mismatch", "alpha_unsteered")}
+                for k in ("predictability_horizon", "predictability_horizon_seconds", "predictability_beyond"):
+                    if k in result.summary:
+                        run["steering"][name][k] = result.summary[k]
                 run["files"] += [str(f.relative_to(stage_dir)) for f in files.values()]
                 chans = chans or [f"x{i + 1}" for i in range(problem.network.n)]
                 steer_files[name] = files
-                rec_name = origin.get(name)
                 dt = 1.0 / float(est_results[rec_name]["estimates"]["sfreq"]) if rec_name else None
                 steering_items.append({"name": name, "arrays": result.arrays(), "summary": result.summary,
                                        "channels": chans, "warnings": warned[0] if warned else [],

@@ -46,6 +46,8 @@ is optional and has defaults::
 
     [estimate]
     estimator = "profile"      # or "wavelet" (Reed/Gupta)
+    coupling = "auto"          # A given alpha: "auto" (ridge path, penalty by forward validation; the profile
+                               # default), "ridge", "lasso", "uncoupled" or "ls" (least squares; the wavelet default)
     memory = 20                # lags; default: all samples (profile), 20 (wavelet); or "full"
     alpha_max = 2.5            # upper end of the profile search
     unknown_inputs = false
@@ -294,6 +296,7 @@ class EstimateSpec:
     lam_scale: float | None = None
     ci: bool = True
     quality: dict | None = None
+    coupling: str | None = None
     _where: str = field(default="[estimate]", repr=False)
 
     def __post_init__(self):
@@ -303,6 +306,12 @@ class EstimateSpec:
             raise PipelineError(f'{w}: estimator must be "profile" or "wavelet", got {self.estimator!r}')
         if self.memory is not None and self.memory != "full":  # None: the estimator's default
             _memory(w, self.memory)
+        if self.coupling is not None:
+            from ..estimation.coupling import COUPLINGS
+            _check_type(w, "coupling", self.coupling, (str,), " or ".join(f'"{c}"' for c in COUPLINGS))
+            if self.coupling not in COUPLINGS:
+                raise PipelineError(f"{w}: coupling must be one of {', '.join(repr(c) for c in COUPLINGS)}, "
+                                    f"got {self.coupling!r}")
         if self.alpha_max is None:
             from ..estimation.profile import DEFAULT_ALPHA_MAX
             object.__setattr__(self, "alpha_max", DEFAULT_ALPHA_MAX)

@@ -30,6 +30,12 @@ exceeds ``z_thresh`` (1.4826 · MAD estimates the SD of normal data; the floor
 0.1, i.e. a 10 % spread of SDs, keeps a homogeneous array of channels from
 turning tiny differences into huge z-scores).
 
+A channel is *step-like* if at least 90 % of its successive samples are equal, and
+*quantised* if its smallest non-zero step between samples is at least 0.1 times its SD: auxiliary
+DC inputs, triggers and other digital channels that a file types as ECoG (on the shared Nihon Kohden
+EDF the DC inputs step in 2.2 mV units, 0.66–0.9 SD, while its ECoG channels' steps are about 0.001 SD).
+Both are dropped, as flat channels are.
+
 Extreme is not bad on ECoG.  With the floor, ``z = 5`` is an SD only
 ``e^0.5 ≈ 1.65`` times the median on a homogeneous grid, and the seizure-onset
 zone is often the channel of largest amplitude (on the pt01 epoch the onset
@@ -259,6 +265,10 @@ class ChannelStats:
         Extremes of the finite samples (±inf when there are none).
     n_nonfinite : ndarray of int, shape (n,)
         Number of NaN or ±inf samples.
+    n_steps, n_equal : ndarray of int, shape (n,)
+        Successive pairs of finite samples (within chunks), and how many of them are equal.
+    min_step : ndarray, shape (n,)
+        Smallest non-zero difference between successive samples (inf when none).
     """
 
     count: np.ndarray
@@ -267,18 +277,22 @@ class ChannelStats:
     minimum: np.ndarray
     maximum: np.ndarray
     n_nonfinite: np.ndarray
+    n_steps: np.ndarray | None = None
+    n_equal: np.ndarray | None = None
+    min_step: np.ndarray | None = None
 
     @classmethod
     def from_array(cls, x) -> "ChannelStats":
         """Statistics of one chunk ``x`` of shape (samples, channels)."""
         a = as_samples_channels(x, finite=False)
         ok = np.isfinite(a)
+        steps = cls._steps(a, ok)
         if ok.all():  # the usual case: plain column reductions, no masked copies
             n, c = a.shape
             mean = a.mean(axis=0)
             d = a - mean
             return cls(np.full(c, n), mean, np.einsum("ij,ij->j", d, d), a.min(axis=0), a.max(axis=0),
-                       np.zeros(c, int))
+                       np.zeros(c, int), *steps)
         count = ok.sum(axis=0)
         z = np.where(ok, a, 0.0)
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -286,7 +300,18 @@ class ChannelStats:
         m2 = (np.where(ok, a - mean, 0.0) ** 2).sum(axis=0)
         minimum = np.where(ok, a, np.inf).min(axis=0)
         maximum = np.where(ok, a, -np.inf).max(axis=0)
-        return cls(count, mean, m2, minimum, maximum, a.shape[0] - count)
+        return cls(count, mean, m2, minimum, maximum, a.shape[0] - count, *steps)
+
+    @staticmethod
+    def _steps(a, ok):
+        """``(n_steps, n_equal, min_step)`` of the successive finite pairs of one chunk."""
+        both = ok[1:] & ok[:-1]
+        with np.errstate(invalid="ignore"):
+            d = np.abs(np.diff(a, axis=0))
+        d = np.where(both, d, np.nan)
+        zero = both & (d == 0)
+        nz = np.where(both & (d > 0), d, np.inf)
+        return both.sum(axis=0), zero.sum(axis=0), nz.min(axis=0) if nz.shape[0] else np.full(a.shape[1], np.inf)
 
     def merge(self, other: "ChannelStats") -> "ChannelStats":
         """Combine with the statistics of another chunk (Chan, Golub & LeVeque 1979)."""
@@ -297,6 +322,8 @@ class ChannelStats:
         delta = other.mean - self.mean
         mean = self.mean + delta * other.count / nn
         m2 = self.m2 + other.m2 + delta**2 * self.count * other.count / nn
+        steps = (None, None, None) if self.n_steps is None or other.n_steps is None else (
+            self.n_steps + other.n_steps, self.n_equal + other.n_equal, np.minimum(self.min_step, other.min_step))
         return ChannelStats(
             n,
             mean,
@@ -304,6 +331,7 @@ class ChannelStats:
             np.minimum(self.minimum, other.minimum),
             np.maximum(self.maximum, other.maximum),
             self.n_nonfinite + other.n_nonfinite,
+            *steps,
         )
 
     @property
@@ -315,6 +343,13 @@ class ChannelStats:
     def ptp(self) -> np.ndarray:
         """Peak-to-peak amplitude of the finite samples (0 where there are none)."""
         return np.where(self.count > 0, self.maximum - self.minimum, 0.0)
+
+
+#: A channel is *step-like* when at least this fraction of its successive samples are equal.
+STEP_LIKE_EQUAL = 0.9
+#: A channel is *quantised* when its smallest non-zero step is at least this multiple of its SD (the
+#: Nihon Kohden DC inputs of the shared EDF: 0.66–0.9; its ECoG channels: about 0.001).
+QUANTISED_STEP = 0.1
 
 
 def _check_thresholds(flat_tol, z_thresh, max_ptp, max_sd_ratio=None):
@@ -353,7 +388,8 @@ def classify_channels(
     -------
     dict
         ``name -> reason``, in channel order; reasons start with
-        ``"non-finite"``, ``"flat"``, ``"implausible"`` or ``"extreme"``.
+        ``"non-finite"``, ``"flat"``, ``"step-like"``, ``"quantised"``,
+        ``"implausible"`` or ``"extreme"``.
     """
     names = [str(n) for n in names]
     if len(names) != stats.count.size:
@@ -383,8 +419,22 @@ def classify_channels(
                               f"(robust z {z[i]:.1f} > {z_thresh:g})")
     if max_ptp is not None:
         for i in np.flatnonzero(finite & (ptp > max_ptp)):
-            if not reasons.get(i, "extreme").startswith(("non-finite", "flat", "implausible")):
+            if not reasons.get(i, "extreme").startswith(("non-finite", "flat", "implausible", "step-like",
+                                                          "quantised")):
                 reasons[i] = f"implausible: peak-to-peak {ptp[i]:.3g} > {max_ptp:g} (V)"
+    if stats.n_steps is not None:  # DC, trigger and other digital channels typed as data (issue 20)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            equal = stats.n_equal / np.maximum(stats.n_steps, 1)
+            step = stats.min_step / sd
+        for i in np.flatnonzero(finite & (sd > 0) & (stats.n_steps > 0)):
+            if not reasons.get(i, "extreme").startswith("extreme"):  # a worse reason stands
+                continue
+            if equal[i] >= STEP_LIKE_EQUAL:
+                reasons[i] = (f"step-like: {100 * equal[i]:.0f} % of successive samples are equal (>= "
+                              f"{100 * STEP_LIKE_EQUAL:.0f} %): a DC, trigger or empty channel")
+            elif np.isfinite(step[i]) and step[i] >= QUANTISED_STEP:
+                reasons[i] = (f"quantised: its smallest step between samples is {step[i]:.2g} x its SD (>= "
+                              f"{QUANTISED_STEP:g}): a DC, trigger or digital channel")
     return {names[i]: reasons[i] for i in sorted(reasons)}
 
 

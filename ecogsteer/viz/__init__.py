@@ -19,7 +19,8 @@ import numpy as np
 __all__ = ["as_array", "as_names", "group_warnings"]
 
 
-def as_array(value, name: str, *, ndim: int | tuple[int, ...], shape: tuple | None = None) -> np.ndarray:
+def as_array(value, name: str, *, ndim: int | tuple[int, ...], shape: tuple | None = None,
+             allow_nan: bool = False) -> np.ndarray:
     """Validate a finite float array of a given dimensionality (and shape).
 
     Parameters
@@ -33,6 +34,8 @@ def as_array(value, name: str, *, ndim: int | tuple[int, ...], shape: tuple | No
     shape : tuple of (int or None), optional
         Expected length along each axis (``None`` = any); only checked when
         its length equals the array's ``ndim``.
+    allow_nan : bool
+        Accept NaN (a value that is missing, e.g. not verified); ±inf never.
 
     Returns
     -------
@@ -55,8 +58,9 @@ def as_array(value, name: str, *, ndim: int | tuple[int, ...], shape: tuple | No
         for axis, (got, want) in enumerate(zip(a.shape, shape)):
             if want is not None and got != want:
                 raise ValueError(f"{name} must have length {want} along axis {axis}, got shape {a.shape}")
-    if not np.all(np.isfinite(a)):
-        bad = np.argwhere(~np.isfinite(a))[0]
+    bad_mask = np.isinf(a) if allow_nan else ~np.isfinite(a)
+    if bad_mask.any():
+        bad = np.argwhere(bad_mask)[0]
         raise ValueError(f"{name} contains non-finite values (first at index {tuple(int(i) for i in bad)})")
     return a
 

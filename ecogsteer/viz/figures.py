@@ -34,7 +34,7 @@ from ..atomic import atomic_write_bytes
 from . import as_array, as_names
 
 __all__ = [
-    "plot_control_electrodes", "plot_energy_vs_k", "plot_control_energy_curve",
+    "plot_control_electrodes", "plot_energy_vs_k", "plot_control_energy_curve", "plot_predictability",
     "plot_amplification",
     "OKABE_ITO",
     "plot_alpha_timecourse",
@@ -432,7 +432,8 @@ def plot_quality_flags(t_mid, quality, channels, flag_names, onset=None, offset=
     for k in range(K - 1, -1, -1):
         first = np.where(q >> k & 1, k + 1, first)
     cmap = ListedColormap(["#ffffff"] + [OKABE_ITO[k % len(OKABE_ITO)] for k in range(K)])
-    fig = _figure(9.0, 1.3 + (0.09 if n > 40 else 0.2) * max(n, 2))
+    legend_height = 0.6 + 0.19 * (K + 2)  # every flag and the seizure marks fit beside the axes
+    fig = _figure(9.0, max(1.3 + (0.09 if n > 40 else 0.2) * max(n, 2), legend_height))
     ax = fig.add_subplot()
     dt = float(np.median(np.diff(t))) if t.size > 1 else 1.0
     ax.imshow(first.T, aspect="auto", interpolation="nearest", cmap=cmap, vmin=-0.5, vmax=K + 0.5,
@@ -1012,7 +1013,7 @@ def plot_energy_vs_k(k, values, *, label: str, energies=None, best=None, chosen_
             a.set_xticks(k, ticks, fontsize="small")
         _style(a)
     if two:
-        e = as_array(energies, "energies", ndim=1, shape=(k.size,))
+        e = as_array(energies, "energies", ndim=1, shape=(k.size,), allow_nan=True)  # NaN: not verified
         ok = np.isfinite(e) & (e > 0)
         axes[1].plot(k[ok], e[ok], "o-", color=_VERMILLION)
         if ok.any():
@@ -1021,6 +1022,43 @@ def plot_energy_vs_k(k, values, *, label: str, energies=None, best=None, chosen_
         if (~ok).any():
             axes[1].set_title(f"{int((~ok).sum())} size(s) not verified (left out)", fontsize="small")
     fig.suptitle(title or "Greedy actuator selection", fontsize="medium")
+    return fig
+
+
+def plot_predictability(curves, *, steering_horizons=()) -> Figure:
+    """Multi-step skill of the models: free-run forecast error relative to persistence and to the uncoupled model.
+
+    ``curves`` maps a model label to the dict of
+    :func:`ecogsteer.pipeline.estimate.predictability` (``seconds``,
+    ``rel_err_persistence``, ``rel_err_uncoupled``, ``horizon_seconds``,
+    ``beyond``).  Log ratio axis, 1 marked (below: the model predicts
+    better); a vertical line at each model's predictability horizon and grey
+    dotted ones at the ``steering_horizons`` (s).
+    """
+    fig = _figure(10.0, 3.6)
+    axes = fig.subplots(1, 2, squeeze=False)[0]
+    colours = (_BLUE, _ORANGE, _GREEN, _VERMILLION)
+    for ax, key, what in ((axes[0], "rel_err_persistence", "persistence"),
+                          (axes[1], "rel_err_uncoupled", "the uncoupled model")):
+        for (label, c), col in zip(curves.items(), colours):
+            t = as_array(c["seconds"], "seconds", ndim=1)
+            r = as_array(c[key], key, ndim=1, shape=(t.size,), allow_nan=True)
+            ok = np.isfinite(r) & (r > 0)
+            ax.plot(t[ok], r[ok], color=col, label=label)
+            h = c.get("horizon_seconds")
+            if h is not None and not c.get("beyond"):
+                ax.axvline(h, color=col, ls="--", lw=1)
+        for T in steering_horizons:
+            ax.axvline(float(T), color="0.5", ls=":", lw=1)
+        ax.axhline(1.0, color="black", lw=0.8)
+        ax.set_yscale("log")
+        ax.set_xlabel("lead (s)")
+        ax.set_ylabel(f"error / error of {what}")
+        ax.set_title(f"against {what}", fontsize="small")
+        _style(ax)
+    axes[0].legend(fontsize="small", frameon=False)
+    fig.suptitle("Free-run forecasts from the ends of the models' windows (below 1: the model predicts better)",
+                 fontsize="medium")
     return fig
 
 

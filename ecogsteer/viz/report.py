@@ -37,7 +37,7 @@ from . import as_array, as_names, group_warnings
 from .figures import (HEATMAP_CHANNELS, PNG_SIGNATURE, figure_to_png_bytes, plot_alpha_timecourse,
                           plot_amplification, plot_channel_heatmap, plot_cohort_changes, plot_model_heatmaps,
                           plot_quality_flags, plot_raw_traces, plot_sensitivity, plot_stability, plot_steering,
-                          plot_control_electrodes, plot_control_energy_curve, plot_energy_vs_k)
+                          plot_control_electrodes, plot_control_energy_curve, plot_energy_vs_k, plot_predictability)
 
 __all__ = ["RECORDING_FIELDS", "STATUS_TEXT", "build_report", "html_to_pdf", "find_chromium"]
 
@@ -225,76 +225,112 @@ def _median_ok(v):
     return float(np.median(v)) if v.size else None
 
 
+#: The predictors the held-out error is compared with: key, name, whether it has parameters.
+_BASELINES = (("persistence", "persistence", False), ("linear", "linear extrapolation", False),
+              ("uncoupled", "the uncoupled model", True), ("var1", "a ridge VAR(1)", True))
+
+
 def _fit_quality(est: Mapping, windows: Mapping | None = None) -> dict | None:
-    """Held-out one-step error relative to persistence and to VAR(1), with a verdict.
+    """Held-out one-step error relative to the predictors without coupling, with a verdict.
 
     ``est`` holds ``rel_err_persistence`` (W,) (pooled over channels, per
-    window), optionally ``rel_err_var1`` (W,) and
-    ``rel_err_persistence_channels`` (W, n); ``windows`` maps a model label to
-    the indices of its windows.  A ratio above 1 means the model predicts
-    held-out samples worse than the baseline: persistence, ``x̂[k+1] = x[k]``,
-    or VAR(1), ``x̂[k+1] = M x[k]`` fitted by least squares.
+    window), optionally ``rel_err_linear``, ``rel_err_uncoupled`` and
+    ``rel_err_var1`` (W,), ``rel_err_persistence_channels`` (W, n), and the
+    coupling estimator ``coupling`` with its ``penalty`` (W,); ``windows``
+    maps a model label to the indices of its windows.  A ratio above 1 means
+    the model predicts held-out samples worse than that predictor:
+    persistence ``x̂[k+1] = x[k]`` and linear extrapolation
+    ``2x[k] − x[k−1]`` (no parameters: a loss to either is ``"bad"``), the
+    uncoupled model and a ridge VAR(1) (a loss beyond
+    :data:`~ecogsteer.estimation.coupling.SKILL_TIE` is ``"warn"``).
     """
     rp = est.get("rel_err_persistence")
     if rp is None:
         return None
     rp = np.asarray(rp, float).ravel()
-    rv = est.get("rel_err_var1")
-    rv = None if rv is None else np.asarray(rv, float).ravel()
-    if rv is not None and rv.shape != rp.shape:
-        raise ValueError(f"estimates['rel_err_var1'] must have shape {rp.shape}, got {rv.shape}")
+    ratios = {"persistence": rp}
+    for key, _, _ in _BASELINES[1:]:
+        v = est.get(f"rel_err_{key}")
+        if v is not None:
+            v = np.asarray(v, float).ravel()
+            if v.shape != rp.shape:
+                raise ValueError(f"estimates['rel_err_{key}'] must have shape {rp.shape}, got {v.shape}")
+            ratios[key] = v
     rch = est.get("rel_err_persistence_channels")
     rch = None if rch is None else np.asarray(rch, float)
     r2 = est.get("r2_channels", est.get("r2"))
     r2 = None if r2 is None else np.asarray(r2, float)
+    pen = est.get("penalty")
+    pen = None if pen is None else np.asarray(pen, float).ravel()
     scopes = [("all windows", np.arange(rp.size))]
     for label, w in (windows or {}).items():
         w = np.asarray(w, int)
         if w.size:
             scopes.append((f"windows of the {label} model", w))
+    names = {k: name for k, name, _ in _BASELINES}
     rows = []
     for label, w in scopes:
-        p = _median_ok(rp[w])
-        v = _median_ok(rv[w]) if rv is not None else None
-        if p is None:
+        med = {k: _median_ok(v[w]) for k, v in ratios.items()}
+        if med["persistence"] is None:
             continue
         n_worse = None
         if rch is not None and rch.ndim == 2:
-            med = np.nanmedian(np.where(np.isfinite(rch[w]), rch[w], np.nan), axis=0)
-            n_worse = (int(np.count_nonzero(med > 1)), int(med.size))
-        if p > 1:
-            verdict, level = "worse than persistence", "bad"
-        elif v is not None and v > 1:
-            verdict, level = "better than persistence, worse than VAR(1)", "warn"
+            m = np.nanmedian(np.where(np.isfinite(rch[w]), rch[w], np.nan), axis=0)
+            n_worse = (int(np.count_nonzero(m > 1)), int(m.size))
+        from ..estimation.coupling import SKILL_TIE
+
+        free = [k for k, _, par in _BASELINES if not par and med.get(k) is not None and med[k] > 1]
+        fitted = [k for k, _, par in _BASELINES if par and med.get(k) is not None and med[k] > 1 + SKILL_TIE]
+        if free:
+            verdict, level = "worse than " + " and ".join(names[k] for k in free), "bad"
+        elif fitted:
+            verdict, level = ("better than the predictors without parameters, worse than "
+                              + " and ".join(names[k] for k in fitted)), "warn"
         else:
-            verdict, level = "better than persistence" + (" and VAR(1)" if v is not None else ""), "ok"
-        rows.append({"scope": label, "persistence": p, "var1": v, "worse_channels": n_worse, "verdict": verdict,
-                     "level": level,
+            verdict, level = "at least as good as " + ", ".join(names[k] for k in med if med[k] is not None), "ok"
+        unc = None if pen is None else float(np.mean(~np.isfinite(pen[w])))
+        rows.append({"scope": label, **{k: med.get(k) for k, _, _ in _BASELINES}, "worse_channels": n_worse,
+                     "verdict": verdict, "level": level, "loses_to": free + fitted, "windows_uncoupled": unc,
                      "r2": _median_ok(r2[w]) if r2 is not None and r2.shape[0] == rp.size else None})
     if not rows:
         return None
     model_rows = [r for r in rows if r["scope"] != "all windows"]
-    key = max(model_rows or rows, key=lambda r: r["persistence"])
-    return {"rows": rows, "level": key["level"], "key": key}
+    order = {"bad": 2, "warn": 1, "ok": 0}
+    key = max(model_rows or rows, key=lambda r: (order[r["level"]], r["persistence"]))
+    return {"rows": rows, "level": key["level"], "key": key, "coupling": est.get("coupling")}
 
 
 def _fit_sentence(fit: dict, where: str = "") -> str:
     k = fit["key"]
+    names = {key: name for key, name, _ in _BASELINES}
     over = "over all windows" if k["scope"] == "all windows" else f"over the {k['scope']}"
-    var = f" and {k['var1']:.2f} × that of VAR(1)" if k["var1"] is not None else ""
+    ratios = ", ".join(f"{k[key]:.2f} × that of {names[key]}" for key, _, _ in _BASELINES if k.get(key) is not None)
     r2 = f" The one-step R² is {k['r2']:.3f}: R² near 1 only says the signal is smooth." if k["r2"] else ""
     head = f"{where}: " if where else ""
+    coupling = ""
+    if k.get("uncoupled") is not None:
+        gain = 1.0 / k["uncoupled"] if k["uncoupled"] > 0 else float("inf")
+        unc = k.get("windows_uncoupled")
+        est = f" (coupling estimator “{fit['coupling']}”)" if fit.get("coupling") else ""
+        if gain > 1.0 and (unc is None or unc < 0.5):
+            coupling = f" The coupling improves on the uncoupled model by a factor {gain:.3g}{est}."
+        else:
+            coupling = (f" The data support little coupling{est}: its gain over the uncoupled model is {gain:.3g}"
+                        + (f", and the validated penalty chose no coupling in {100 * unc:.0f} % of the windows"
+                           if unc else "") + ".")
     if k["level"] == "bad":
-        return (f"{head}The models predict worse than persistence (“the next sample equals this one”): "
-                f"{over} the held-out one-step error is {k['persistence']:.2f} × that of persistence{var}. "
+        free = [names[key] for key in k["loses_to"] if key in ("persistence", "linear")]
+        return (f"{head}The models predict held-out samples worse than " + " and ".join(free)
+                + (" (a predictor without parameters)" if len(free) == 1 else " (predictors without parameters)")
+                + f": {over} the held-out one-step error is {ratios}. "
                 "Their couplings are not supported by the data; read the steering results as exercises on "
-                f"these models, not statements about the brain.{r2}")
+                f"these models, not statements about the brain.{coupling}{r2}")
     if k["level"] == "warn":
-        return (f"{head}The models predict better than persistence ({k['persistence']:.2f} × its held-out error "
-                f"{over}) but worse than an unconstrained VAR(1) ({k['var1']:.2f} ×): the fractional "
-                "memory does not improve on a plain linear model here.")
-    return (f"{head}The models predict held-out samples better than persistence ({k['persistence']:.2f} × its "
-            f"error {over}){var}.")
+        return (f"{head}The models predict held-out samples better than the predictors without parameters but "
+                f"worse than {' and '.join(names[key] for key in k['loses_to'])}: {over} the held-out one-step "
+                f"error is {ratios}.{coupling}")
+    return (f"{head}The models predict held-out samples at least as well as every predictor compared ({over}: "
+            f"{ratios}).{coupling}")
 
 
 def _estimates_section(est: Mapping, onset, offset, sfreq, soz=(), spans=None, windows=None) -> tuple:
@@ -450,7 +486,8 @@ def _estimates_section(est: Mapping, onset, offset, sfreq, soz=(), spans=None, w
                                "Quality flags per channel and window (white: clean). ambiguous: α two-valued; "
                                "at_bound: α on the end of its search range; negative_alpha: negative wavelet α; "
                                "low_r2: one-step R² < 0.5; worse_than_persistence: held-out error above "
-                               "persistence; hf_artefact: a high-frequency burst.")
+                               "persistence; hf_artefact: a high-frequency burst; worse_than_linear: held-out "
+                               "error above linear extrapolation.")
     fit = _fit_quality(est, windows)
     section = {"figure": _figure(fig, caption), "table": table, "info": info, "notes": notes,
                "flag_figure": flag_fig, "fit": fit}
@@ -553,7 +590,8 @@ def _models_section(models: Mapping, channels, soz=(), sfreq=None) -> dict:
                       "t_start": m.get("t_start"), "t_stop": m.get("t_stop"),
                       "alpha_spread": m.get("alpha_spread"), "warnings": list(m.get("warnings") or ()),
                       "ambiguous": bool(m.get("ambiguous", False)), "flagged": bool(m.get("flagged", False)),
-                      "A_plus_diag_alpha": m.get("A_plus_diag_alpha"), "windows": m.get("windows")}
+                      "A_plus_diag_alpha": m.get("A_plus_diag_alpha"), "windows": m.get("windows"),
+                      "n_supported_edges": m.get("n_supported_edges"), "predictability": m.get("predictability")}
     if not nets:
         raise ValueError("models has no model (expected 'pre' and/or 'ictal')")
     n = {v["alpha"].size for v in nets.values()}
@@ -609,6 +647,32 @@ def _models_section(models: Mapping, channels, soz=(), sfreq=None) -> dict:
         exceptions[big] = True
         summary.append("Listed below: the five largest changes" + (" and the onset-zone (SOZ) channels"
                                                                      if soz & set(channels) else "") + ".")
+    coupling = []
+    for k, v in nets.items():
+        if v["n_supported_edges"] is not None:
+            from ..estimation.selection import EDGE_SUPPORT_RULE
+
+            coupling.append(f"{_MODEL_LABELS.get(k, k).capitalize()} model: {v['n_supported_edges']} of the "
+                            f"{n * (n - 1)} couplings are supported ({EDGE_SUPPORT_RULE}); the network graphs "
+                            "draw only these.")
+    curves = {_MODEL_LABELS.get(k, k): v["predictability"] for k, v in nets.items() if v["predictability"]}
+    for label, c in curves.items():
+        if c.get("horizon") is None:
+            continue
+        more = "at least " if c["beyond"] else ""
+        hp = c.get("horizon_persistence")
+        coupling.append(f"Predictability horizon of the {label} model: {more}{c['horizon']} steps "
+                        f"({c['horizon_seconds']:.3g} s) — its free-run forecasts from the ends of its "
+                        f"{len(c['windows'])} windows beat persistence and the uncoupled model up to this lead"
+                        + (f"; persistence alone up to {'at least ' if c.get('beyond_persistence') else ''}{hp} "
+                           f"steps ({c['horizon_persistence_seconds']:.3g} s)" if hp is not None else "") + ".")
+    pred_fig = None
+    if curves:
+        pred_fig = _figure(plot_predictability(curves),
+                           "Multi-step skill: the error of free-run forecasts from the end of each model window, "
+                           "pooled over the windows, relative to persistence (left) and to the uncoupled model "
+                           "(right), against the lead. Dashed: each model's predictability horizon, the last lead "
+                           "before it first loses to either.")
     stab_rows, stab_notes = _stability_rows(nets, models.get("stability"), sfreq)
     for k, v in nets.items():
         if v["ambiguous"]:
@@ -616,7 +680,8 @@ def _models_section(models: Mapping, channels, soz=(), sfreq=None) -> dict:
                               "its stability verdict holds for one branch only, and the steering problems built on "
                               "it inherit the ambiguity.")
     return {"table": _collapse(head, rows, exceptions, summary), "times": times, "figure": fig,
-            "warnings": warnings, "stability": stab_rows, "stability_notes": stab_notes, "nets": nets}
+            "warnings": warnings, "stability": stab_rows, "stability_notes": stab_notes, "nets": nets,
+            "coupling": coupling, "predictability_figure": pred_fig}
 
 
 def _channel_conditions(arr: dict, summary: Mapping, names: list[str]) -> list[dict]:
@@ -835,6 +900,11 @@ def _control_section(ctrl: Mapping, soz=(), onset=None, offset=None) -> dict:
              f"{(summary.get('settings') or {}).get('memory', 'full')}. Metrics of "
              + (src.get("network") or "the network") + "; steering energies into "
              + (src.get("target") or "the target") + "."]
+    edges = src.get("supported_edges")
+    if edges and edges.get("pre") is not None:
+        intro.append(f"These metrics rest on {edges['pre']} supported couplings of the {edges['possible']} possible "
+                     f"in the network ({edges['ictal']} in the target; {edges['rule']}); with few or none, "
+                     "an electrode's control reaches little beyond itself.")
     avg = np.asarray(ctrl["average"], float)
     metrics = {"average controllability tr W_i": avg}
     head = ["electrode", "onset zone", "average controllability"]
@@ -1002,6 +1072,20 @@ def _raw_section(signals: Mapping, onset, offset, soz, spans) -> dict:
                                                                  else "") + "."]}
 
 
+def _predictability_text(summary: Mapping, dt) -> str | None:
+    """The predictability horizon a steering summary carries, in words (None without one)."""
+    h = summary.get("predictability_horizon")
+    if h is None:
+        return None
+    sec = f" = {h * float(dt):.4g} s" if dt else ""
+    hp = summary.get("predictability_horizon_persistence")
+    vs_p = "" if hp is None else (f"; against persistence alone {'at least ' if summary.get('predictability_beyond_persistence') else ''}"
+                                  f"{hp} steps" + (f" = {hp * float(dt):.4g} s" if dt else ""))
+    more = "at least " if summary.get("predictability_beyond") else ""
+    return (f"{more}{h} steps{sec} (free-run forecasts from the ends of its windows beat persistence and the "
+            f"uncoupled model up to this lead{vs_p})")
+
+
 def _steering_extras(sec: dict, item: Mapping, fit: dict | None) -> dict:
     """Units, the horizon in seconds, the model-quality warning and the collapsed channel table of a steering entry.
 
@@ -1020,12 +1104,18 @@ def _steering_extras(sec: dict, item: Mapping, fit: dict | None) -> dict:
         elif unit and label.startswith(("energy", "peak", "final error", "guaranteed bound")):
             label += f" ({unit}²)" if label.startswith("energy") else f" ({unit})"
         rows.append((label, value))
+        if label == "horizon T (steps)":
+            ph = _predictability_text(item.get("summary") or {}, dt)
+            if ph:
+                rows.append(("predictability horizon of the original network's model", ph))
     sec = dict(sec, rows=rows)
     warnings = list(sec.get("warnings") or ())
     if fit is not None and fit["level"] == "bad":
-        warnings.insert(0, "This problem is built on models that predict worse than persistence "
-                           f"({fit['key']['persistence']:.2f} × its held-out error): whatever the status says, "
-                           "the models' couplings are not supported by the data.")
+        names = {key: name for key, name, _ in _BASELINES}
+        worst = [f"{names[key]} ({fit['key'][key]:.2f} × its held-out error)" for key in fit["key"]["loses_to"]
+                 if key in ("persistence", "linear")]
+        warnings.insert(0, "This problem is built on models that predict worse than " + " and ".join(worst)
+                        + ": whatever the status says, the models' couplings are not supported by the data.")
     sec["warnings"] = group_warnings(warnings)
     chans = sec["channels"]
     failing = [c for c in chans if not (c["actuated"] and c["theorem1"] and c["alpha_steered"])]
@@ -1315,7 +1405,19 @@ def build_report(out_html, *, title: str, recording=None, estimates=None, models
         b = by_name.get(sct.get("recording")) or (blocks[0] if len(blocks) == 1 else None)
         caveat = ""
         if b is not None and b["fit"] is not None and b["fit"]["level"] == "bad":
-            caveat, level = " — on models that predict worse than persistence", "bad" if level == "bad" else "warn"
+            caveat = " — on models that predict worse than " + " and ".join(
+                {"persistence": "persistence", "linear": "linear extrapolation"}[key]
+                for key in b["fit"]["key"]["loses_to"] if key in ("persistence", "linear"))
+            level = "bad" if level == "bad" else "warn"
+        summ = next((it.get("summary") or {} for it in steering or () if isinstance(it, Mapping)
+                     and it.get("name") == sct["name"]), {})
+        ph, T = summ.get("predictability_horizon"), summ.get("horizon")
+        if ph is not None and T is not None and int(T) > int(ph) and not summ.get("predictability_beyond"):
+            secs = summ.get("predictability_horizon_seconds")
+            caveat += (f" — over {int(T)} steps, beyond the {int(ph)} steps"
+                       + (f" ({secs:.3g} s)" if secs is not None else "")
+                       + " up to which its model predicts the recording better than persistence and the "
+                         "uncoupled model")
         findings.append({"level": level, "text": f"Steering “{sct['name']}”: {sct['headline']}{caveat}"})
     # sections, numbered in order ("Additional figures" unnumbered)
     top = []

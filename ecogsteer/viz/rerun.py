@@ -26,6 +26,7 @@ Entity paths
 ``/model/alpha/model/<pre|ictal>``      the selected models' α over their windows
 ``/model/quality/<flag>``               channels with each quality flag, per window
 ``/model/selection``                    text: how each model was made, its warnings
+``/model/skill/<predictor>``            held-out error ÷ the predictor's, per window; ``…/verdict`` text
 ``/model/A``                            A(t) heatmap per window (``DepthImage``)
 ``/model/A_plus_diag_alpha``            optional, A + diag(α) per window
 ``/model/stability/reed_radius``        ρ(A + diag α), Reed-style one-step test
@@ -64,6 +65,7 @@ recordings of a cohort never share an entity:
                                                 percentiles of α over the clean channels
 ``<root>/model/quality/<flag>``                 channels with each quality flag, per window
 ``<root>/model/selection``                      text: how each model was made, its warnings
+``<root>/model/skill/<predictor>``              held-out error ÷ the predictor's, per window; ``…/verdict`` text
 ``<root>/model/A``                              A(t) heatmap per window (``DepthImage``, diverging
                                                 colour map), with ``labels`` and ``colorbar``
 ``<root>/model/A_plus_diag_alpha``              optional, A + diag(α) per window
@@ -511,8 +513,11 @@ def _recording_tab(layout: dict, raw_window: float, max_raw_panels: int, single:
                 rrb.TimeSeriesView(origin=f"{root}/model/stability", **whole, plot_legend=_NO_LEGEND,
                                    name="stability: Reed ρ(A + diag α) (blue), long-memory unstable zeros (red)"),
                 rrb.TimeSeriesView(origin=f"{root}/model/quality", **whole, plot_legend=_NO_LEGEND,
-                                   name="quality flags: channels flagged per window")),
-            rrb.Vertical(*[rrb.GraphView(origin=f"{root}/network/{k}", name=f"{label} network (strongest couplings)",
+                                   name="quality flags: channels flagged per window"),
+                rrb.TimeSeriesView(origin=f"{root}/model/skill", **whole, plot_legend=_NO_LEGEND,
+                                   name="held-out error ÷ predictor's (< 1: the model wins): persistence, linear "
+                                        "extrapolation, uncoupled, ridge VAR(1)")),
+            rrb.Vertical(*[rrb.GraphView(origin=f"{root}/network/{k}", name=f"{label} network (supported couplings)",
                                          visual_bounds=_graph_bounds(len(names)))
                            for k, label in (("pre", "pre-ictal"), ("ictal", "ictal"))]),
             column_shares=[3, 2, 3],
@@ -1054,6 +1059,44 @@ def log_stability(rec, t_start, reed_radius, long_memory_unstable=None, *, sfreq
     log_seizure_bracket(rec, base, onset, offset, 0.0, top, sfreq=sfreq)
 
 
+#: The predictors of :func:`log_skill`: key of ``rel_err_<key>``, series name.
+_SKILL_SERIES = (("persistence", "error ÷ persistence's"), ("linear", "error ÷ linear extrapolation's"),
+                 ("uncoupled", "error ÷ uncoupled model's"), ("var1", "error ÷ ridge VAR(1)'s"))
+
+
+def log_skill(rec, t_start, errors: dict, *, sfreq, verdict: str | None = None, loses: bool = False,
+              root: str = "") -> None:
+    """The held-out skill of every window against the predictors without coupling, and the verdict.
+
+    ``errors`` maps ``"persistence"``, ``"linear"``, ``"uncoupled"``,
+    ``"var1"`` to the window's ``rel_err_<key>`` (W,) (model error ÷ the
+    predictor's; absent keys are left out): one line each under
+    ``<root>/model/skill/<key>`` with the reference 1 as ``…/one``.  The
+    ``verdict`` (which predictor wins, whether the data support coupling) is a
+    text row at the first window on ``<root>/model/skill/verdict``, WARN when
+    ``loses`` (the model loses to a predictor without parameters).
+    """
+    if rec is None:
+        return
+    t0 = _times(t_start)
+    sfreq = _check_sfreq(sfreq)
+    index = _recording_index(t0, sfreq)
+    colors = _colors(len(_SKILL_SERIES))
+    for (key, name), col in zip(_SKILL_SERIES, colors):
+        v = errors.get(key)
+        if v is None:
+            continue
+        v = np.asarray(v, float).reshape(-1)
+        if v.shape != t0.shape:
+            raise ValueError(f"errors[{key!r}] must have shape {t0.shape}, got {v.shape}")
+        _series(rec, f"{root}/model/skill/{key}", index, v[:, None], [name], colors=[col])
+    _series(rec, f"{root}/model/skill/one", index, np.ones((t0.size, 1)), ["1: as good as the predictor"],
+            colors=[[120, 120, 120]])
+    if verdict:
+        log_event(rec, verdict, t=float(t0[0]), sfreq=sfreq, level="WARN" if loses else "INFO",
+                  entity=f"{root}/model/skill/verdict")
+
+
 def log_model_windows(rec, t_start, t_stop, models: dict, *, sfreq, root: str = "") -> None:
     """Mark the windows each selected model came from, and say how it was made.
 
@@ -1206,7 +1249,7 @@ def _diverging_rgb(v: np.ndarray, vmax: float) -> np.ndarray:
 
 
 def log_network(rec, entity: str, A, channels, *, threshold: float = 0.0, max_edges: int | str | None = "auto",
-                radius: float | None = None) -> None:
+                radius: float | None = None, supported=None, support_rule: str | None = None) -> None:
     """Log the directed network of ``A`` (static) as graph nodes and edges.
 
     An edge ``j → i`` (source ``channels[j]``, target ``channels[i]``) is drawn
@@ -1219,8 +1262,12 @@ def log_network(rec, entity: str, A, channels, *, threshold: float = 0.0, max_ed
     self-coupling ``A[i, i]`` (blue < 0 < vermillion) and sized by
     ``|A[i, i]|``.  The edge weights travel with the edges on the same entity
     as the components ``weight``, ``source`` and ``target`` (one value per
-    edge, same order), visible in the viewer's selection panel.  Use
-    ``entity="<root>/network/<name>"`` to have it shown by :func:`default_blueprint`.
+    edge, same order), visible in the viewer's selection panel.  With
+    ``supported`` (``(n, n)`` bool, e.g. :attr:`~ecogsteer.estimation.selection.SelectedModel.supported_edges`)
+    only the supported couplings are drawn, and ``support_rule`` (the
+    threshold in words) is logged with them as ``edge_rule``, with the
+    numbers supported and estimated.  Use ``entity="<root>/network/<name>"``
+    to have it shown by :func:`default_blueprint`.
     """
     if rec is None:
         return
@@ -1231,7 +1278,14 @@ def log_network(rec, entity: str, A, channels, *, threshold: float = 0.0, max_ed
     names = as_names(channels, n)
     if not np.isfinite(threshold) or threshold < 0:
         raise ValueError(f"threshold must be a non-negative number, got {threshold}")
-    tgt, src = np.nonzero((np.abs(M) > threshold) & ~np.eye(n, dtype=bool))
+    drawn = (np.abs(M) > threshold) & ~np.eye(n, dtype=bool)
+    estimated = int(np.count_nonzero(drawn))
+    if supported is not None:
+        sup = np.asarray(supported, bool)
+        if sup.shape != (n, n):
+            raise ValueError(f"supported must have shape ({n}, {n}), got {sup.shape}")
+        drawn &= sup
+    tgt, src = np.nonzero(drawn)
     limit = (None if n <= 8 else min(n, 40)) if max_edges == "auto" else max_edges
     if limit is not None:
         if isinstance(limit, bool) or not isinstance(limit, (int, np.integer)) or limit < 0:
@@ -1259,6 +1313,11 @@ def log_network(rec, entity: str, A, channels, *, threshold: float = 0.0, max_ed
         parts.append(rr.AnyValues(weight=weights.astype(float), source=[names[j] for j in src],
                                   target=[names[i] for i in tgt]))
         parts.append(rr.AnyValues(shown_edges=[int(weights.size)], edge_threshold=[float(np.abs(weights).min())]))
+    if supported is not None:
+        rule = support_rule or "supported couplings only"
+        parts.append(rr.AnyValues(edge_rule=[f"{rule}: {int(np.count_nonzero(drawn))} of {estimated} "
+                                             "estimated couplings drawn"],
+                                  supported_edges=[int(np.count_nonzero(drawn))], estimated_edges=[estimated]))
     rec.log(entity, *parts, static=True, strict=True)
 
 

@@ -71,6 +71,7 @@ def test_a_loss_to_linear_extrapolation_is_bad_and_the_coupling_support_is_state
     est["rel_err_linear"] = np.full(30, 1.25)
     est["rel_err_uncoupled"] = np.full(30, 0.999)
     est["penalty"] = np.r_[np.full(20, np.inf), np.full(10, 3.0)]
+    est["penalty_rel"] = np.r_[np.full(20, np.inf), np.full(10, 100.0)]
     est["coupling"] = "auto"
     html = R.build_report(tmp_path / "r.html", title="t", estimates=est, steering=[_ok_steering()],
                           recording={"channels": ["G1", "G2"], "sfreq": 400.0, "onset": 10.0}).read_text()
@@ -81,6 +82,8 @@ def test_a_loss_to_linear_extrapolation_is_bad_and_the_coupling_support_is_state
     assert "1.25 × that of linear extrapolation" in text and "0.70 × that of persistence" in text
     assert "The data support little coupling (coupling estimator “auto”): its gain over the uncoupled model is 1" in text
     assert "chose no coupling in 67 % of the windows" in text
+    assert "Coupling estimator: “auto”; validated penalty ρ = λ/s²" in text
+    assert "median 100 over the 10 of 30 windows that kept a coupling" in text
     assert "on models that predict worse than linear extrapolation" in text
     row = re.search(r"<td>all windows</td>(.*?)</tr>", html, re.S).group(1)
     assert "1.25" in row and "0.999" in row and "67 %" in row and "worse than linear extrapolation" in row
@@ -255,3 +258,19 @@ def test_stability_rows_call_a_singular_A_marginal_not_unstable():
     exact = [r for r in rows if "exact" in r["test"]][0]
     assert not exact["stable"] and exact["value"].startswith("0 unstable zero(s); marginal: A is singular")
     assert len(notes) == 1 and "marginal, not stable" in notes[0] and "grows without bound" not in notes[0]
+
+
+def test_a_steering_horizon_beyond_the_predictability_horizon_is_on_the_first_screen(tmp_path):
+    st = _ok_steering()
+    st["summary"] = dict(st["summary"], horizon=100, predictability_horizon=3, predictability_horizon_seconds=0.0075,
+                         predictability_beyond=False, predictability_horizon_persistence=9,
+                         predictability_beyond_persistence=False)
+    st["dt"] = 1 / 400
+    html = R.build_report(tmp_path / "r.html", title="t", estimates=_estimates(rel=0.7, var1=0.9), steering=[st],
+                          recording={"channels": ["G1", "G2"], "sfreq": 400.0, "onset": 10.0}).read_text()
+    text = _text(html)
+    first = text.index("Its horizon, 100 steps, lies beyond the 3 steps (0.0075 s) up to which its model predicts")
+    assert first < text.index("Contents")
+    assert re.search(r'<li class="warn">Steering', html)  # the status stays ok; the line is amber
+    assert "predictability horizon of the original network's model" in text
+    assert "3 steps = 0.0075 s (free-run forecasts" in text and "persistence alone 9 steps = 0.0225 s" in text

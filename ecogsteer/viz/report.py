@@ -297,7 +297,15 @@ def _fit_quality(est: Mapping, windows: Mapping | None = None) -> dict | None:
     model_rows = [r for r in rows if r["scope"] != "all windows"]
     order = {"bad": 2, "warn": 1, "ok": 0}
     key = max(model_rows or rows, key=lambda r: (order[r["level"]], r["persistence"]))
-    return {"rows": rows, "level": key["level"], "key": key, "coupling": est.get("coupling")}
+    penalty = None
+    pr = est.get("penalty_rel")
+    if pr is not None:
+        pr = np.asarray(pr, float).ravel()
+        fin = pr[np.isfinite(pr)]
+        penalty = (f"validated penalty ρ = λ/s² (s²: the regressors' mean square): median {np.median(fin):.3g} over the "
+                   f"{fin.size} of {pr.size} windows that kept a coupling" if fin.size else
+                   f"the validated penalty kept no coupling in any of the {pr.size} windows")
+    return {"rows": rows, "level": key["level"], "key": key, "coupling": est.get("coupling"), "penalty": penalty}
 
 
 def _fit_sentence(fit: dict, where: str = "") -> str:
@@ -1412,13 +1420,15 @@ def build_report(out_html, *, title: str, recording=None, estimates=None, models
         summ = next((it.get("summary") or {} for it in steering or () if isinstance(it, Mapping)
                      and it.get("name") == sct["name"]), {})
         ph, T = summ.get("predictability_horizon"), summ.get("horizon")
+        text = f"Steering “{sct['name']}”: {sct['headline']}{caveat}"
         if ph is not None and T is not None and int(T) > int(ph) and not summ.get("predictability_beyond"):
             secs = summ.get("predictability_horizon_seconds")
-            caveat += (f" — over {int(T)} steps, beyond the {int(ph)} steps"
-                       + (f" ({secs:.3g} s)" if secs is not None else "")
-                       + " up to which its model predicts the recording better than persistence and the "
-                         "uncoupled model")
-        findings.append({"level": level, "text": f"Steering “{sct['name']}”: {sct['headline']}{caveat}"})
+            text = (text.rstrip(". ") + f". Its horizon, {int(T)} steps, lies beyond the {int(ph)} steps"
+                    + (f" ({secs:.3g} s)" if secs is not None else "")
+                    + " up to which its model predicts the recording better than persistence and the uncoupled "
+                      "model.")
+            level = "bad" if level == "bad" else "warn"
+        findings.append({"level": level, "text": text})
     # sections, numbered in order ("Additional figures" unnumbered)
     top = []
     if cohort:

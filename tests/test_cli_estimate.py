@@ -57,3 +57,23 @@ def test_estimate_bad_input_is_one_line(tmp_path):
         lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
         assert proc.returncode == 2 and len(lines) == 1 and needle in lines[0] and "Traceback" not in proc.stderr
         assert not (tmp_path / "o" / "estimates.npz").exists()
+
+
+def test_coupling_flag_reaches_the_outputs(tmp_path, capsys):
+    import json
+
+    out = tmp_path / "ls"
+    rc = main(["estimate", str(NEUROVISTA), "--sfreq", "400", "--t-min", "280", "--t-max", "300", "--coupling", "ls",
+               "--out", str(out), "--no-progress"])
+    assert rc == 0
+    info = json.loads((out / "estimation.json").read_text())
+    assert info["settings"]["coupling"] == "ls" and info["settings"]["coupling_rule"].startswith("least squares")
+    assert info["skill"]["median_rel_err"].keys() == {"persistence", "linear", "uncoupled", "var1"}
+    with np.load(out / "estimates.npz", allow_pickle=False) as z:
+        assert np.all(z["penalty"] == 0) and z["rel_err_uncoupled_channels"].shape == z["alpha"].shape
+    rows = list(csv.DictReader(open(out / "windows.csv")))
+    assert list(rows[0])[-4:] == ["rel_err_linear", "rel_err_uncoupled", "coupling_gain", "penalty_rel"]
+    assert float(rows[0]["coupling_gain"]) == pytest.approx(1 / float(rows[0]["rel_err_uncoupled"]))
+    assert main(["estimate", str(NEUROVISTA), "--coupling", "dense", "--out", str(tmp_path / "x")]) == 2
+    assert not (tmp_path / "x").exists()
+    assert "--coupling" in capsys.readouterr().err

@@ -275,3 +275,20 @@ def test_interval_coverage_under_the_default_coupling():
             hits += ((ci[:, 0] <= 1.5) & (1.5 <= ci[:, 1])).tolist()
     assert len(hits) >= 250
     assert np.mean(hits) >= 0.93, np.mean(hits)
+
+
+def test_lasso_coupling_is_sparse_and_validated():
+    rng = np.random.default_rng(8)
+    n = 8
+    alpha, A = stable(rng, n, density=0.15, scale=0.25)
+    x = simulate(DTLFON(alpha, A), np.zeros(n), rng.standard_normal((1999, n)))
+    fit = fit_window(x[1000:], history=x[:1000], coupling="lasso", ci=False)
+    off = ~np.eye(n, dtype=bool)
+    assert fit.coupling == "lasso" and fit.lasso_penalty is not None and fit.lasso_penalty > 0
+    zeros = np.count_nonzero(fit.A[off] == 0)
+    assert 0 < zeros < off.sum()  # exact zeros, and some couplings kept
+    ridge = fit_window(x[1000:], history=x[:1000], coupling="ridge", ci=False)
+    np.testing.assert_array_equal(fit.alpha, ridge.alpha)  # α profiled under the validated ridge penalty
+    truth = A[off] != 0
+    found = fit.A[off] != 0
+    assert (truth & found).sum() >= 0.5 * truth.sum()  # most true edges survive

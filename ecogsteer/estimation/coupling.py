@@ -65,7 +65,7 @@ COUPLING_RULES = {
     "ridge": "off-diagonal ridge, one penalty per window by forward validation (5 folds, one-standard-error "
              "rule); alpha profiled under the penalty",
     "lasso": "adaptive lasso off the diagonal (ADMM), its weight by forward validation; alpha profiled under the "
-             "validated ridge penalty",
+             "validated ridge penalty (the rows of A at the other modes of a two-valued alpha are ridge rows)",
     "uncoupled": "diagonal A (no coupling); alpha profiled under it",
     "ls": "least squares (Reed et al.)",
 }

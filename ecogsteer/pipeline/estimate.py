@@ -800,7 +800,19 @@ def skill_summary(result: EstimationResult) -> dict | None:
     without parameters (persistence, linear extrapolation) first;
     ``coupling_gain_median`` is the median of uncoupled error ÷ model error,
     and ``windows_uncoupled`` the fraction of windows whose penalty chose no
-    coupling; ``penalty_rel_median`` the median ``ρ`` of the others.  ``verdict`` says it in one sentence.  None without held-out errors.
+    coupling; ``penalty_rel_median`` the median ``ρ`` of the others.
+    ``verdict`` says it in one sentence.  None without held-out errors.
+
+    Examples
+    --------
+    >>> import mne, numpy as np
+    >>> from ecogsteer.core.model import DTLFON, simulate
+    >>> x = simulate(DTLFON([1.4, 1.2], [[-0.3, 0.05], [0.05, -0.3]]), np.zeros(2),
+    ...              np.random.default_rng(0).standard_normal((3999, 2)))
+    >>> raw = mne.io.RawArray(1e-6 * x.T, mne.create_info(["E1", "E2"], 200.0, "ecog"), verbose="error")
+    >>> s = skill_summary(estimate_recording(raw, window=2.0, progress=False))
+    >>> sorted(s["median_rel_err"]), s["median_rel_err"]["persistence"] < 1
+    (['linear', 'persistence', 'uncoupled', 'var1'], True)
     """
     if result.rel_err_persistence is None:
         return None
@@ -1076,6 +1088,19 @@ def predictability(recording, result: EstimationResult, windows, horizon: int, *
         and ``rel_err_uncoupled`` per lead, ``windows`` (used), ``horizon``
         and ``horizon_seconds`` (None with no windows), ``beyond``,
         ``horizon_persistence`` (``_seconds``, ``beyond_persistence``), ``label``.
+
+    Examples
+    --------
+    >>> import mne, numpy as np
+    >>> from ecogsteer.core.model import DTLFON, simulate
+    >>> from ecogsteer.io.recording import Recording
+    >>> x = simulate(DTLFON([1.4, 1.2], [[-0.3, 0.05], [0.05, -0.3]]), np.zeros(2),
+    ...              np.random.default_rng(0).standard_normal((3999, 2)))
+    >>> rec = Recording.from_raw(mne.io.RawArray(1e-6 * x.T, mne.create_info(["E1", "E2"], 200.0, "ecog"),
+    ...                                          verbose="error"))
+    >>> p = predictability(rec, estimate_recording(rec, window=2.0, progress=False), range(3, 8), 40)
+    >>> p["leads"][:3], p["windows"], 0 <= p["horizon"] <= 40
+    ([1, 2, 3], [3, 4, 5, 6, 7], True)
     """
     from .batch import prepare_job
     from ..core.model import forecast

@@ -466,7 +466,6 @@ class _Coupled:
     at_bound: np.ndarray
     prof: object
     lam: float  # absolute ridge penalty of the profile (0: least squares, inf: uncoupled)
-    alpha_uncoupled: np.ndarray | None  # the uncoupled profile's α (validation point; the uncoupled predictor)
     lasso_lam: float | None = None
 
 
@@ -526,17 +525,16 @@ def _penalty(design, red, x, estimator, coupling, alpha_max, diff_from=None):
     The targets of the forward validation are the differences at the orders
     of the uncoupled model (the grid argmin of its profile; the wavelet orders
     for the wavelet estimator).  Returns ``(lam, alpha0, D0)``: ``alpha0`` the
-    uncoupled orders (None for least squares without ``diff_from``) and
+    uncoupled orders (None for a fixed penalty without ``diff_from``) and
     ``D0`` their differences over the rows of ``diff_from`` (default the
     design's own): the training part of a window passes the window, whose
     rows continue its own, for the held-out predictor.
     """
     fixed = {"ls": 0.0, "uncoupled": np.inf}.get(coupling)
-    if estimator == "profile":
-        alpha0 = None if coupling == "ls" and diff_from is None else _uncoupled_alpha(red, alpha_max)
-    else:
-        alpha0 = haar_alpha(x)
-    D0 = None if alpha0 is None else (design if diff_from is None else diff_from).diff(alpha0)
+    if fixed is not None and diff_from is None:  # nothing to validate, no held-out predictor to make
+        return fixed, None, None
+    alpha0 = _uncoupled_alpha(red, alpha_max) if estimator == "profile" else haar_alpha(x)
+    D0 = (design if diff_from is None else diff_from).diff(alpha0)
     if fixed is not None:
         return fixed, alpha0, D0
     lams = _ridge_lams(design)
@@ -545,7 +543,7 @@ def _penalty(design, red, x, estimator, coupling, alpha_max, diff_from=None):
     return _validated_ridge(design, D0[:, : design.K - 1], lams), alpha0, D0
 
 
-def _couple(design, red, x, estimator, coupling, alpha_max, ci, level, lam, alpha0=None, diff_from=None) -> _Coupled:
+def _couple(design, red, x, estimator, coupling, alpha_max, ci, level, lam, diff_from=None) -> _Coupled:
     """Orders and coupling of one window at the ridge penalty ``lam`` (profile: α profiled under it).
 
     ``diff_from``: the window of which this is the training part; the result's
@@ -564,7 +562,7 @@ def _couple(design, red, x, estimator, coupling, alpha_max, ci, level, lam, alph
     lasso_lam = None
     if coupling == "lasso":
         A, lasso_lam = _lasso_coupling(design, D, A)
-    return _Coupled(alpha, A, D_all, ci_arr, at_bound, prof, lam, alpha0, lasso_lam)
+    return _Coupled(alpha, A, D_all, ci_arr, at_bound, prof, lam, lasso_lam)
 
 
 def _lasso_coupling(design, D, A_ridge):
@@ -752,11 +750,10 @@ def fit_window(x, *, estimator: str = "profile", memory=None, history=None,
     if estimator == "profile":
         red, red_tr = _reduced(design, amax, train)
     try:
-        ridge_lam, alpha0, _ = _penalty(design, red, x, estimator, coupling, amax)
+        ridge_lam = _penalty(design, red, x, estimator, coupling, amax)[0]
     except EstimationError as exc:
         raise EstimationError(f"validating the coupling's penalty: {exc}", exc.channels) from None
-    cp = _couple(design, red, x, estimator, coupling, amax, ci and estimator == "profile", level, ridge_lam,
-                 alpha0)
+    cp = _couple(design, red, x, estimator, coupling, amax, ci and estimator == "profile", level, ridge_lam)
     alpha, A, D, ci_arr, at_bound, prof = cp.alpha, cp.A, cp.D, cp.ci, cp.at_bound, cp.prof
 
     U_in = B_used = lam_used = BU = None
@@ -828,7 +825,7 @@ def _holdout_errors(x, estimator, coupling, amax, level, design, train, red_tr) 
     """
     K_tr = train.K
     try:
-        lam_tr, alpha_unc, D_unc = _penalty(train, red_tr, x[:K_tr], estimator, coupling, amax, diff_from=design)
+        lam_tr, _, D_unc = _penalty(train, red_tr, x[:K_tr], estimator, coupling, amax, diff_from=design)
         cp = _couple(train, red_tr, x[:K_tr], estimator, coupling, amax, False, level, lam_tr, diff_from=design)
     except EstimationError as exc:
         raise EstimationError(f"in the training part of the holdout split: {exc}", exc.channels) from None

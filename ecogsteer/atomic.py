@@ -258,22 +258,28 @@ def output_lock(out, command: str = "ecogsteer"):
         os.ftruncate(fd, 0)
         os.pwrite(fd, json.dumps({"pid": os.getpid(), "command": command,
                                   "since": datetime.datetime.now().isoformat(timespec="seconds")}).encode(), 0)
-    except OSError as exc:
-        os.close(fd)
+    except OSError as exc:  # a full disk: nothing of this command may stay, the lock file and folder included
+        _release(fd, path, out, created)
         raise _out_error(out, exc) from None
     try:
         yield out
     finally:
+        _release(fd, path, out, created)
+
+
+def _release(fd: int, path: Path, out: Path, created: bool) -> None:
+    """Remove the lock file (while still holding it: a waiting opener sees the inode change and retries),
+    close it, and remove the folder if this command created it and left it empty."""
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
+    os.close(fd)
+    if created:
         try:
-            os.unlink(path)  # while still holding it: a waiting opener sees the inode change and retries
+            os.rmdir(out)  # only if empty
         except OSError:
             pass
-        os.close(fd)
-        if created:
-            try:
-                os.rmdir(out)  # only if empty
-            except OSError:
-                pass
 
 
 # --------------------------------------------------------------------------- result sets

@@ -257,7 +257,7 @@ def _no_duplicates(pairs):
 
 
 def loads_json(text: str, source: str, err=EcogsteerError):
-    """Parse JSON strictly: duplicate keys, ``NaN``/``Infinity`` and excessive nesting are errors."""
+    """Parse JSON strictly: duplicate keys, ``NaN``/``Infinity`` (named by their key) and excessive nesting are errors."""
     try:
         doc = json.loads(text, object_pairs_hook=_no_duplicates, parse_constant=_reject_constant)
     except _Duplicate as exc:
@@ -270,8 +270,18 @@ def loads_json(text: str, source: str, err=EcogsteerError):
     return doc
 
 
+class _Constant(float):
+    """A JSON ``NaN``/``Infinity``/``-Infinity``, kept until :func:`check_document` names its key (as written)."""
+
+    def __new__(cls, text: str):
+        value = super().__new__(cls, float(text))
+        value.text = text
+        return value
+
+
 def _reject_constant(name):
-    raise ValueError(f"{name} is not a finite number")
+    # not refused here: the document check that follows names the key the constant stands at
+    return _Constant(name)
 
 
 def loads_toml(text: str, source: str, err=EcogsteerError) -> dict:
@@ -317,7 +327,7 @@ def check_document(doc, source: str, err=EcogsteerError, max_depth: int = MAX_DE
             if not -_INT64 <= value < _INT64:
                 raise err(f"{source}: {_key_path(path)}: {show(value)} is out of range (beyond 64 bits)")
         elif isinstance(value, float) and not math.isfinite(value):
-            raise err(f"{source}: {_key_path(path)}: {value} is not a finite number")
+            raise err(f"{source}: {_key_path(path)}: {getattr(value, 'text', value)} is not a finite number")
 
 
 def _finite_floats(values: list) -> bool:

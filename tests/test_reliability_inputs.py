@@ -201,7 +201,9 @@ def test_edf_signal_fields_record_count_and_trailing_bytes(tmp_path, caplog):
     (".toml", "horizon = 1" + "0" * 400, "horizon: an integer of about 401 digits is out of range"),
     (".toml", "horizon = 1" + "0" * 5000, "malformed TOML"),  # beyond Python's digit limit
     (".json", '{"horizon": 1e400}', "horizon: inf is not a finite number"),
-    (".json", '{"horizon": NaN}', "NaN is not a finite number"),
+    (".json", '{"horizon": NaN}', "bad.json: horizon: NaN is not a finite number"),
+    (".json", '{"state": {"x0": [1.0, Infinity, 2.0]}}', "bad.json: state.x0[1]: Infinity is not a finite number"),
+    (".json", '{"state": {"xd": [-Infinity]}}', "state.xd[0]: -Infinity is not a finite number"),
     (".toml", "horizon = nan", "horizon: nan is not a finite number"),
     (".toml", "[state]\nx0 = [inf, 1, 2]", "state.x0[0]: inf is not a finite number"),
     (".json", '{"horizon": 9223372036854775808}', "out of range"),

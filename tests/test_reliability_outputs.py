@@ -471,3 +471,48 @@ def test_result_set_scratch_folder_is_hidden_and_removed(tmp_path):
             with rs.scratch("visible-"):
                 pass
     assert sorted(p.name for p in out.iterdir() if not p.name.startswith(".")) == ["kept.txt", "manifest.json"]
+
+
+def test_a_lock_that_cannot_be_written_leaves_nothing(tmp_path, monkeypatch):
+    # issue 22: a failed `ecogsteer steer` on a full disk left .ecogsteer.lock (and its new folder) in --out
+    import errno
+
+    def no_space(*_):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(atomic.os, "pwrite", no_space)
+    with pytest.raises(OutputError, match="no space left"):
+        with output_lock(tmp_path / "out", "steer"):
+            pass
+    assert not (tmp_path / "out").exists()
+    (tmp_path / "kept").mkdir()  # a folder that existed stays, without the lock
+    with pytest.raises(OutputError):
+        with output_lock(tmp_path / "kept", "steer"):
+            pass
+    assert tree(tmp_path / "kept") == {}
+
+
+def test_steer_on_a_full_disk_leaves_nothing_in_out(tmp_path):
+    full = _tmpfs(tmp_path / "full", "64k")
+    if full is None:
+        pytest.skip("running without permission to mount a small tmpfs (the in-process test above covers the lock)")
+    try:
+        problem = tmp_path / "toy.toml"
+        problem.write_text(TOY_TOML)
+        fd = os.open(full / "filler", os.O_WRONLY | os.O_CREAT)  # fill the disk to the last byte, unbuffered
+        try:
+            for size in (4096, 1):
+                while True:
+                    try:
+                        os.write(fd, b"\0" * size)
+                    except OSError:
+                        break
+        finally:
+            os.close(fd)
+        proc = subprocess.run([PY, "-m", "ecogsteer.cli", "steer", str(problem), "--out", str(full / "out")],
+                              capture_output=True, text=True, timeout=300)
+        assert proc.returncode == 2 and "Traceback" not in proc.stderr, proc.stderr
+        assert "no space left" in proc.stderr.strip().splitlines()[-1]
+        assert sorted(p.name for p in full.iterdir()) == ["filler"]
+    finally:
+        subprocess.run(["umount", str(full)], check=False)

@@ -139,17 +139,14 @@ class RidgeBasis:
         return C
 
     def rotated_path(self, Bt: np.ndarray, lams: np.ndarray) -> np.ndarray:
-        """:meth:`rotated_rows` of every channel (target ``j`` is channel ``j``) for finite ``lams`` > 0 at once.
+        """:meth:`rotated_rows` of every channel (target ``j`` is channel ``j``) for every finite ``λ`` of ``lams``.
 
-        Returns ``(L, n, n)``; the same numbers as a loop over ``lams``, in
-        three matrix products instead of ``L`` passes.
+        Returns ``(L, n, n)``: the columns of all the penalties in one call.
         """
-        L = np.asarray(lams, float)[:, None]
-        Dl = 1.0 / (self.s2[None, :] + L)  # (L, n)
-        Vc = self.V.T  # column j: V[j, :]
-        sb = Dl @ (Vc * Bt)  # (S b_j)_j
-        den = Dl @ (Vc * Vc * self.s2[:, None])  # 1 − λ S_jj
-        return Dl[:, :, None] * (Bt[None] + (L * sb / den)[:, None, :] * Vc[None])
+        lams = np.asarray(lams, float)
+        n, m = Bt.shape
+        C = self.rotated_rows(np.tile(Bt, (1, lams.size)), np.tile(np.arange(m), lams.size), np.repeat(lams, m))
+        return C.reshape(n, lams.size, m).transpose(1, 0, 2)
 
     def _uncoupled_part(self, Bt, channels, lam) -> np.ndarray:
         ch = np.asarray(channels)
@@ -228,12 +225,7 @@ def forward_validation(X: np.ndarray, targets: np.ndarray, lams, cuts=FOLD_CUTS,
         Bt = basis.rotate(XtT)
         Dv = targets[a:b]
         if fin.size:
-            pos = lams[fin] > 0
-            C = np.empty((fin.size, n, n))
-            if (~pos).any():
-                C[~pos] = basis.rotated_rows(Bt, ch, 0.0)
-            C[pos] = basis.rotated_path(Bt, lams[fin][pos])
-            E = Dv[None] - XvV @ C
+            E = Dv[None] - XvV @ basis.rotated_path(Bt, lams[fin])
             sse[fin] = np.einsum("lkj,lkj->lj", E, E)
         if fin.size < lams.size:
             E = Dv - X[a:b] * basis._uncoupled_part(Bt, ch, np.inf)[ch, ch]

@@ -449,6 +449,11 @@ def _illinois(g, left, right, gl, gr, xtol: float, maxiter: int = 60):
     return root
 
 
+def profile_grid(alpha_max: float, grid_step: float = _GRID_STEP) -> np.ndarray:
+    """The grid of the profile search: ``[0, α_max]`` in steps of at most ``grid_step`` (at least 3 points)."""
+    return np.linspace(0.0, alpha_max, max(3, int(np.ceil(alpha_max / grid_step)) + 1))
+
+
 def _profile(red: _Reduced, alpha_max: float, grid_step: float, xtol: float,
              ci: bool, level: float, ci_xtol: float, diff_from: _Design | None = None):
     """Profile search on a reduced model; returns the :class:`ProfileAlpha` and ``Δ^α̂ x`` (exact).
@@ -459,8 +464,8 @@ def _profile(red: _Reduced, alpha_max: float, grid_step: float, xtol: float,
     """
     design = red.design
     n = design.n
-    G = max(3, int(np.ceil(alpha_max / grid_step)) + 1)
-    grid = np.linspace(0.0, alpha_max, G)
+    grid = profile_grid(alpha_max, grid_step)
+    G = grid.size
     R = red.rss_grid(grid)  # (G, n)
     # every local minimum of the grid is refined (the profile can have two basins)
     is_min = np.zeros(R.shape, bool)

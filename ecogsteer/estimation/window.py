@@ -33,7 +33,7 @@ from ..errors import EstimationError
 from ._basis import _check_alpha_max, _check_data, _check_history, _check_memory, _check_rows, _Design
 from .coupling import MIN_GAIN, RIDGE_GRID, check_coupling, choose_penalty, forward_validation, lasso_rows
 from .lasso import heuristic_B, lasso_admm
-from .profile import _CI_XTOL, _GRID_STEP, _XTOL, DEFAULT_ALPHA_MAX, _profile, _reduced
+from .profile import _CI_XTOL, _GRID_STEP, _XTOL, DEFAULT_ALPHA_MAX, _profile, _reduced, profile_grid
 from .wavelet import WAVELET_MEMORY, haar_alpha
 
 
@@ -497,8 +497,8 @@ def _uncoupled_alpha(red, alpha_max):
     coarse local minimum (the profile is smooth on that scale; the test
     compares with the whole grid).
     """
-    G = max(3, int(np.ceil(alpha_max / _GRID_STEP)) + 1)
-    grid = np.linspace(0.0, alpha_max, G)
+    grid = profile_grid(alpha_max)
+    G = grid.size
     red = red.penalised(np.inf)
     coarse = np.unique(np.r_[np.arange(0, G, 5), G - 1])
     R = red.rss_grid(grid[coarse])  # (Gc, n)

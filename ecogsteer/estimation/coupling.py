@@ -42,7 +42,8 @@ import numpy as np
 from ..errors import EstimationError
 
 __all__ = ["COUPLINGS", "RIDGE_GRID", "FOLD_CUTS", "RidgeBasis", "validation_folds", "forward_validation",
-           "choose_penalty", "lasso_rows", "check_coupling", "COUPLING_RULES", "SKILL_TIE", "MIN_GAIN"]
+           "choose_penalty", "lasso_rows", "check_coupling", "COUPLING_RULES", "SKILL_TIE", "MIN_GAIN",
+           "SKILL_PREDICTORS", "skill_losses"]
 
 #: The coupling estimators (see the module docstring).
 COUPLINGS = ("auto", "ridge", "lasso", "uncoupled", "ls")
@@ -56,6 +57,31 @@ MIN_GAIN = 0.01
 #: Relative difference of two predictors' held-out errors below which they are reported as equal (a model
 #: whose penalty kept no coupling in most windows is the uncoupled model there, to rounding).
 SKILL_TIE = 1e-3
+#: The predictors without coupling of the held-out skill: key (of ``rel_err_<key>``), name, whether it has
+#: parameters (a loss to one without is a defect of the model whichever it is).
+SKILL_PREDICTORS = (("persistence", "persistence", False), ("linear", "linear extrapolation", False),
+                    ("uncoupled", "the uncoupled model", True), ("var1", "a ridge VAR(1)", True))
+
+
+def skill_losses(ratios: dict) -> tuple[list, list]:
+    """The predictors a model loses to, from its error ratios (model error ÷ predictor's, key → value or None).
+
+    Returns ``(free, fitted)`` in :data:`SKILL_PREDICTORS` order: those
+    without parameters it loses to at all (ratio > 1), and those with
+    parameters it loses to beyond :data:`SKILL_TIE` (a penalty that kept no
+    coupling makes the model the uncoupled one, to rounding).
+
+    Examples
+    --------
+    >>> skill_losses({"persistence": 0.8, "linear": 1.2, "uncoupled": 1.0004, "var1": 1.1})
+    (['linear'], ['var1'])
+    """
+    free = [k for k, _, par in SKILL_PREDICTORS if not par and ratios.get(k) is not None and ratios[k] > 1.0]
+    fitted = [k for k, _, par in SKILL_PREDICTORS
+              if par and ratios.get(k) is not None and ratios[k] > 1.0 + SKILL_TIE]
+    return free, fitted
+
+
 #: Forward validation: fold ``f`` fits rows ``[0, c_f N)`` and predicts rows ``[c_f N, c_{f+1} N)``.
 FOLD_CUTS = (0.5, 0.6, 0.7, 0.8, 0.9, 1.0)
 #: One line per estimator, for ``estimation.json`` and the report.

@@ -27,7 +27,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_savez, atomic_write_json, atomic_write_text, npy_file
-from ..estimation.coupling import COUPLING_RULES, SKILL_TIE, check_coupling
+from ..estimation.coupling import COUPLING_RULES, SKILL_PREDICTORS, SKILL_TIE, check_coupling, skill_losses
 from ..estimation.profile import DEFAULT_ALPHA_MAX
 from ..estimation.wavelet import WAVELET_MEMORY
 from ..estimation.window import (BRANCH_RULES, DEFAULT_LAM_SCALE, QUALITY_FLAGS, QualityThresholds, _frozen,
@@ -777,8 +777,7 @@ def _channels_csv(result: EstimationResult) -> str:
     return buf.getvalue()
 
 
-_PREDICTORS = {"persistence": "persistence", "linear": "linear extrapolation", "uncoupled": "the uncoupled model",
-               "var1": "a ridge VAR(1)"}
+_PREDICTORS = {k: name for k, name, _ in SKILL_PREDICTORS}
 
 
 def _finite_median(v) -> float | None:
@@ -825,9 +824,8 @@ def skill_summary(result: EstimationResult) -> dict | None:
     best = min(errors, key=errors.get)
     if errors[best] >= 1.0 / (1.0 + SKILL_TIE):  # within the tie tolerance of the model's own error
         best = "model"
-    # a loss to a predictor without parameters is any loss; to the uncoupled model (which the model is, where
-    # its penalty kept no coupling) and the VAR(1), one beyond the tie tolerance
-    loses = [k for k in _PREDICTORS if k in med and med[k] > (1.0 if k in ("persistence", "linear") else 1.0 + SKILL_TIE)]
+    free, fitted = skill_losses(med)
+    loses = free + fitted
     gain = 1.0 / med["uncoupled"] if med.get("uncoupled", 0) > 0 else None
     unc = None if result.penalty is None else float(np.mean(~np.isfinite(result.penalty)))
     coupling = result.settings.get("coupling")

@@ -34,6 +34,7 @@ from .. import __version__
 from ..atomic import atomic_write_bytes, atomic_write_text
 from ..core.model import stability_long_memory, stability_reed
 from . import as_array, as_names, group_warnings
+from ..estimation.coupling import SKILL_PREDICTORS, skill_losses
 from .figures import (HEATMAP_CHANNELS, PNG_SIGNATURE, figure_to_png_bytes, plot_alpha_timecourse,
                           plot_amplification, plot_channel_heatmap, plot_cohort_changes, plot_model_heatmaps,
                           plot_quality_flags, plot_raw_traces, plot_sensitivity, plot_stability, plot_steering,
@@ -225,9 +226,6 @@ def _median_ok(v):
     return float(np.median(v)) if v.size else None
 
 
-#: The predictors the held-out error is compared with: key, name, whether it has parameters.
-_BASELINES = (("persistence", "persistence", False), ("linear", "linear extrapolation", False),
-              ("uncoupled", "the uncoupled model", True), ("var1", "a ridge VAR(1)", True))
 
 
 def _fit_quality(est: Mapping, windows: Mapping | None = None) -> dict | None:
@@ -242,14 +240,15 @@ def _fit_quality(est: Mapping, windows: Mapping | None = None) -> dict | None:
     persistence ``x̂[k+1] = x[k]`` and linear extrapolation
     ``2x[k] − x[k−1]`` (no parameters: a loss to either is ``"bad"``), the
     uncoupled model and a ridge VAR(1) (a loss beyond
-    :data:`~ecogsteer.estimation.coupling.SKILL_TIE` is ``"warn"``).
+    :data:`~ecogsteer.estimation.coupling.SKILL_TIE` is ``"warn"``;
+    :func:`~ecogsteer.estimation.coupling.skill_losses`).
     """
     rp = est.get("rel_err_persistence")
     if rp is None:
         return None
     rp = np.asarray(rp, float).ravel()
     ratios = {"persistence": rp}
-    for key, _, _ in _BASELINES[1:]:
+    for key, _, _ in SKILL_PREDICTORS[1:]:
         v = est.get(f"rel_err_{key}")
         if v is not None:
             v = np.asarray(v, float).ravel()
@@ -267,7 +266,7 @@ def _fit_quality(est: Mapping, windows: Mapping | None = None) -> dict | None:
         w = np.asarray(w, int)
         if w.size:
             scopes.append((f"windows of the {label} model", w))
-    names = {k: name for k, name, _ in _BASELINES}
+    names = {k: name for k, name, _ in SKILL_PREDICTORS}
     rows = []
     for label, w in scopes:
         med = {k: _median_ok(v[w]) for k, v in ratios.items()}
@@ -277,10 +276,7 @@ def _fit_quality(est: Mapping, windows: Mapping | None = None) -> dict | None:
         if rch is not None and rch.ndim == 2:
             m = np.nanmedian(np.where(np.isfinite(rch[w]), rch[w], np.nan), axis=0)
             n_worse = (int(np.count_nonzero(m > 1)), int(m.size))
-        from ..estimation.coupling import SKILL_TIE
-
-        free = [k for k, _, par in _BASELINES if not par and med.get(k) is not None and med[k] > 1]
-        fitted = [k for k, _, par in _BASELINES if par and med.get(k) is not None and med[k] > 1 + SKILL_TIE]
+        free, fitted = skill_losses(med)
         if free:
             verdict, level = "worse than " + " and ".join(names[k] for k in free), "bad"
         elif fitted:
@@ -289,7 +285,7 @@ def _fit_quality(est: Mapping, windows: Mapping | None = None) -> dict | None:
         else:
             verdict, level = "at least as good as " + ", ".join(names[k] for k in med if med[k] is not None), "ok"
         unc = None if pen is None else float(np.mean(~np.isfinite(pen[w])))
-        rows.append({"scope": label, **{k: med.get(k) for k, _, _ in _BASELINES}, "worse_channels": n_worse,
+        rows.append({"scope": label, **{k: med.get(k) for k, _, _ in SKILL_PREDICTORS}, "worse_channels": n_worse,
                      "verdict": verdict, "level": level, "loses_to": free + fitted, "windows_uncoupled": unc,
                      "r2": _median_ok(r2[w]) if r2 is not None and r2.shape[0] == rp.size else None})
     if not rows:
@@ -310,9 +306,9 @@ def _fit_quality(est: Mapping, windows: Mapping | None = None) -> dict | None:
 
 def _fit_sentence(fit: dict, where: str = "") -> str:
     k = fit["key"]
-    names = {key: name for key, name, _ in _BASELINES}
+    names = {key: name for key, name, _ in SKILL_PREDICTORS}
     over = "over all windows" if k["scope"] == "all windows" else f"over the {k['scope']}"
-    ratios = ", ".join(f"{k[key]:.2f} × that of {names[key]}" for key, _, _ in _BASELINES if k.get(key) is not None)
+    ratios = ", ".join(f"{k[key]:.2f} × that of {names[key]}" for key, _, _ in SKILL_PREDICTORS if k.get(key) is not None)
     r2 = f" The one-step R² is {k['r2']:.3f}: R² near 1 only says the signal is smooth." if k["r2"] else ""
     head = f"{where}: " if where else ""
     coupling = ""
@@ -1119,7 +1115,7 @@ def _steering_extras(sec: dict, item: Mapping, fit: dict | None) -> dict:
     sec = dict(sec, rows=rows)
     warnings = list(sec.get("warnings") or ())
     if fit is not None and fit["level"] == "bad":
-        names = {key: name for key, name, _ in _BASELINES}
+        names = {key: name for key, name, _ in SKILL_PREDICTORS}
         worst = [f"{names[key]} ({fit['key'][key]:.2f} × its held-out error)" for key in fit["key"]["loses_to"]
                  if key in ("persistence", "linear")]
         warnings.insert(0, "This problem is built on models that predict worse than " + " and ".join(worst)

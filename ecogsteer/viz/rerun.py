@@ -117,6 +117,7 @@ import rerun.blueprint as rrb
 
 from .._validate import as_sfreq
 from ..errors import OutputError
+from ..estimation.coupling import SKILL_PREDICTORS
 from . import as_array, as_names, group_warnings
 
 __all__ = [
@@ -1059,9 +1060,8 @@ def log_stability(rec, t_start, reed_radius, long_memory_unstable=None, *, sfreq
     log_seizure_bracket(rec, base, onset, offset, 0.0, top, sfreq=sfreq)
 
 
-#: The predictors of :func:`log_skill`: key of ``rel_err_<key>``, series name.
-_SKILL_SERIES = (("persistence", "error ÷ persistence's"), ("linear", "error ÷ linear extrapolation's"),
-                 ("uncoupled", "error ÷ uncoupled model's"), ("var1", "error ÷ ridge VAR(1)'s"))
+#: The series of :func:`log_skill`: key of ``rel_err_<key>``, series name.
+_SKILL_SERIES = tuple((key, f"error ÷ that of {name}") for key, name, _ in SKILL_PREDICTORS)
 
 
 def log_skill(rec, t_start, errors: dict, *, sfreq, verdict: str | None = None, loses: bool = False,

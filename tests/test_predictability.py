@@ -54,7 +54,9 @@ def test_predictability_against_hand_made_forecasts():
     rec = Recording.from_raw(raw)
     res = estimate_recording(rec, window=1.0, progress=False, ci=False, holdout=0)
     windows, H = list(range(4, 12)), 60
-    got = predictability(rec, res, windows, H, label="pre")
+    both = predictability(rec, res, {"pre": windows, "late": [20, 21]}, H)  # one plan for both sets
+    got = both["pre"]
+    assert both["late"]["windows"] == [20, 21] and both["late"]["label"] == "late"
     data = np.asarray(rec.get_data(), float)  # volts, as the windows are read (no filter, centred per window)
     sq = {k: np.zeros(H) for k in ("model", "persistence", "uncoupled")}
     for w in windows:

@@ -1043,11 +1043,10 @@ def sensitivity_of_change(recording: Recording, *, window: float, step: float | 
     return rows
 
 
-def predictability(recording, result: EstimationResult, windows, horizon: int, *, preprocessing=None,
-                   label: str = "") -> dict:
-    """Multi-step skill of the windows' models and their predictability horizon.
+def predictability(recording, result: EstimationResult, windows, horizon: int, *, preprocessing=None) -> dict:
+    """Multi-step skill of the windows' models and their predictability horizon, for sets of windows.
 
-    From the end of every window ``w`` in ``windows``, the window's model
+    From the end of every window ``w`` of a set, the window's model
     ``(α_w, A_w)`` runs free for ``horizon`` steps, its memory the recorded
     past (the window and its history; :func:`ecogsteer.core.model.forecast`),
     and is compared with the recorded continuation, as are persistence
@@ -1070,19 +1069,19 @@ def predictability(recording, result: EstimationResult, windows, horizon: int, *
     recording : Recording
         The recording the result was estimated from.
     result : EstimationResult
-    windows : sequence of int
-        Indices of the windows (e.g. a selected model's).
+    windows : dict
+        ``label -> indices`` of the windows of each set (e.g. ``{"pre": …,
+        "ictal": …}``, the selected models'); the run's windows are planned once
+        for all of them.
     horizon : int
         Leads forecast, in steps (samples after resampling).
     preprocessing : Preprocessing, optional
         The run's (default: :class:`~ecogsteer.preprocessing.preprocess.Preprocessing`).
-    label : str
-        A name for the windows (e.g. ``"pre"``), kept in the result.
 
     Returns
     -------
     dict
-        JSON-ready: ``leads`` (1 … H), ``seconds``, ``rel_err_persistence``
+        ``label ->`` a JSON-ready dict: ``leads`` (1 … H), ``seconds``, ``rel_err_persistence``
         and ``rel_err_uncoupled`` per lead, ``windows`` (used), ``horizon``
         and ``horizon_seconds`` (None with no windows), ``beyond``,
         ``horizon_persistence`` (``_seconds``, ``beyond_persistence``), ``label``.
@@ -1096,14 +1095,11 @@ def predictability(recording, result: EstimationResult, windows, horizon: int, *
     ...              np.random.default_rng(0).standard_normal((3999, 2)))
     >>> rec = Recording.from_raw(mne.io.RawArray(1e-6 * x.T, mne.create_info(["E1", "E2"], 200.0, "ecog"),
     ...                                          verbose="error"))
-    >>> p = predictability(rec, estimate_recording(rec, window=2.0, progress=False), range(3, 8), 40)
-    >>> p["leads"][:3], p["windows"], 0 <= p["horizon"] <= 40
+    >>> p = predictability(rec, estimate_recording(rec, window=2.0, progress=False), {"pre": range(3, 8)}, 40)
+    >>> p["pre"]["leads"][:3], p["pre"]["windows"], 0 <= p["pre"]["horizon"] <= 40
     ([1, 2, 3], [3, 4, 5, 6, 7], True)
     """
     from .batch import prepare_job
-    from ..core.model import forecast
-    from ..estimation.window import fit_window
-    from ..io.windows import _generate
     from ..preprocessing.preprocess import Preprocessing
 
     H = int(horizon)
@@ -1118,13 +1114,22 @@ def predictability(recording, result: EstimationResult, windows, horizon: int, *
         raise ValueError(f"{recording.name}: the windows planned again ({plan.n_windows}, {len(plan.channels)} "
                          f"channels) are not the result's ({result.n_windows}, {len(result.channels)}): were the "
                          "settings changed?")
+    fit_kw = {k: s[k] for k in ("estimator", "alpha_max") if k in s}
+    if s.get("memory") is not None:
+        fit_kw["memory"] = s["memory"]
+    return {label: _skill_curves(src, plan, result, idx, H, fit_kw, label) for label, idx in windows.items()}
+
+
+def _skill_curves(src, plan, result, windows, H, fit_kw, label) -> dict:
+    """:func:`predictability` of one set of windows, on the run's plan ``plan`` of the source ``src``."""
+    from ..core.model import forecast
+    from ..estimation.window import fit_window
+    from ..io.windows import _generate
+
     idx = np.unique(np.asarray(list(windows), int))
     up, down = plan.ratio
     ext = replace(plan, starts=plan.starts[idx], stops=np.minimum(plan.stops[idx] + -(-H * down // up), plan.n_samples),
                   preprocessing=replace(plan.preprocessing, demean=False))
-    fit_kw = {k: s[k] for k in ("estimator", "alpha_max") if k in s}
-    if s.get("memory") is not None:
-        fit_kw["memory"] = s["memory"]
     sq = {k: np.zeros(H) for k in ("model", "persistence", "uncoupled")}
     count = np.zeros(H, int)
     used = []

@@ -180,9 +180,10 @@ def _estimate_recordings(p: Pipeline, recordings, out: Path, *, parallel, schedu
                     **{k: v for k, v in fit.items() if k != "thresholds"}, holdout=0.2)
         if selected:  # multi-step skill of the models' windows, up to the longest steering horizon
             H = max([sp.horizon or 100 for sp in p.steer if sp.source == "selected"] or [int(round(result.sfreq))])
+            curves = predictability(rec, result, {k: m["windows"] for k, m in selected.items()}, H,
+                                    preprocessing=_preprocessing(p.preprocess))
             for key, m in selected.items():
-                m["predictability"] = predictability(rec, result, m["windows"], H,
-                                                     preprocessing=_preprocessing(p.preprocess), label=key)
+                m["predictability"] = curves[key]
         root = rrv._root(name)
         _log_recording(rerun, rec, result, selected, root=root)
         if selected:

@@ -15,8 +15,6 @@ import threading
 import warnings
 from pathlib import Path
 
-import numpy as np
-
 from . import __version__
 
 log = logging.getLogger("ecogsteer")
@@ -33,6 +31,11 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _cmd_steer(args) -> int:
+    from .errors import ProblemError
+    from .safety import check_input_file
+
+    # a missing or unreadable file is reported before NumPy, SciPy and Numba load (issue 23: <= 0.15 s)
+    check_input_file(args.problem, "problem file", ProblemError)
     from .core.design import steer
     from .core.problem import load_problem
     from .io.results import write_steering
@@ -151,8 +154,11 @@ def _cmd_estimate(args) -> int:
             warnings.simplefilter("ignore", RuntimeWarning)  # printed below, once
             path = export_problem(args.export_problem, pre_m, ictal_m, horizon=args.horizon,
                                   name=Path(args.export_problem).stem)  # states in ecogsteer.units.STEERING_UNITS
+        from .core.problem import INLINE_CHANNELS
+
+        beside = f" (arrays in {path.with_suffix('.npz').name})" if pre_m.alpha.size > INLINE_CHANNELS else ""
         _say(f"steering problem (pre-ictal: {pre_m.description} -> ictal: {ictal_m.description}; "
-             f"states in µV): {path}")
+             f"states in µV): {path}{beside}")
         for w in pre_m.warnings + ictal_m.warnings:
             print(f"warning: {w}", file=sys.stderr)
     _say(summary + f" -> {files['estimates']}")
@@ -161,6 +167,8 @@ def _cmd_estimate(args) -> int:
 
 def _estimate_summary(args, result) -> str:
     """The line ``ecogsteer estimate`` prints (without the output path)."""
+    import numpy as np
+
     a = result.alpha
     q = result.flagged
     return (f"{Path(args.recording).name}: {result.n_windows} windows x {a.shape[1]} channels, "
@@ -245,6 +253,8 @@ def _cmd_control(args) -> int:
 
 def control_report_lines(name, a) -> list[str]:
     """What ``ecogsteer control`` prints: the horizon, the top electrodes, the set, the onset-zone AUC."""
+    import numpy as np
+
     top = np.argsort(-a.average)[:3]
     sec = f" ({a.horizon_seconds:.3g} s)" if a.horizon_seconds else ""
     lines = [f"{name}: {a.n} electrodes, horizon {a.horizon} steps{sec}; highest average controllability: "

@@ -36,8 +36,6 @@ import stat
 import tomllib
 from pathlib import Path
 
-import numpy as np
-
 from .errors import EcogsteerError, LimitError, OutputError
 
 __all__ = ["MAX_MESSAGE", "check_name", "safe_name", "confine", "check_input_file", "read_config_text",
@@ -346,6 +344,8 @@ def _finite_floats(values: list) -> bool:
 
 def check_numbers(value, key: str, err=EcogsteerError) -> None:
     """Refuse strings, booleans and other non-numbers anywhere inside a (nested) list of numbers."""
+    import numpy as np  # here: the command line reports a missing file before NumPy loads
+
     stack = [value]
     while stack:
         v = stack.pop()
@@ -362,6 +362,8 @@ def check_numbers(value, key: str, err=EcogsteerError) -> None:
 
 def check_bool(value, key: str, err=EcogsteerError) -> bool:
     """Refuse anything but ``true``/``false`` (``"no"`` is a string, not false)."""
+    import numpy as np
+
     if not isinstance(value, (bool, np.bool_)):
         raise err(f"{key} must be true or false, got {show(value)}")
     return bool(value)

@@ -21,7 +21,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .qp import solve_energy_qp
 from ._threads import one_blas_thread
 from .model import DivergenceError, propagate, simulate
 from .problem import SteeringProblem
@@ -187,6 +186,8 @@ def steer(problem: SteeringProblem, target=None, **kwargs) -> SteeringResult:
     qp = None
     u_tilde = me.u_tilde
     if problem.method == "qp":
+        from .qp import solve_energy_qp  # here: SciPy's sparse module and the QP solver load only for a QP
+
         c = problem.constraints
         qp = solve_energy_qp(design, problem.x0, problem.xd, T, K=K, Bp=Bp, alpha=net.alpha,
                              alpha_d=problem.alpha_d, memory=J, u_max=c.u_max,

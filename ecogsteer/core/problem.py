@@ -12,6 +12,8 @@ The file format is fixed by ``contracts.md`` (``ecogsteer steer PROBLEM``)::
     tolerance = 1e-8           # optional: relative tolerance of the verified final error
     sfreq = 400.0              # optional: sampling rate in Hz (horizons and e-folding times in seconds)
     units = "uV"               # optional: unit of x0, xd (and of x, u): "V", "mV" or "uV" (ecogsteer.units)
+    arrays = "p.npz"           # optional: any of the arrays above in an .npz beside the file, as
+                               # members "network.A", "state.x0", ... (written so above 16 channels)
 
 Every error names the offending key and the file.
 """
@@ -30,13 +32,19 @@ from .model import DTLFON, MemoryLoop, as_matrix, as_memory, as_network
 from .._validate import as_sfreq
 from ..units import check_units
 from ..errors import ProblemError
-from ..safety import check_numbers, listing, loads_json, loads_toml, read_config_text
+from ..errors import OutputError
+from ..safety import check_input_file, check_numbers, confine, listing, loads_json, loads_toml, read_config_text
 
-__all__ = ["DEFAULT_TOLERANCE", "ProblemError", "QPConstraints", "SteeringProblem", "load_problem",
-           "problem_from_dict", "problem_to_dict", "write_problem", "dumps_toml"]
+__all__ = ["DEFAULT_TOLERANCE", "ARRAY_KEYS", "INLINE_CHANNELS", "ProblemError", "QPConstraints", "SteeringProblem",
+           "load_problem", "problem_from_dict", "problem_to_dict", "write_problem", "dumps_toml"]
 
-
-
+#: The arrays a problem's ``arrays`` file may hold, as its member names ``section.key``.
+ARRAY_KEYS = ("network.alpha", "network.A", "network.B", "target.alpha", "target.A", "state.x0", "state.xd")
+#: :func:`write_problem` puts the arrays of problems with more channels than this in an ``.npz`` (text
+#: numbers of 128 channels are about 1 MB, and parsing them cost more than the design's verification).
+INLINE_CHANNELS = 16
+#: Largest uncompressed member of an ``arrays`` file (bytes): A and B of 8192 channels.
+MAX_ARRAY_BYTES = 8 * 8192 * 8192
 
 #: Default relative tolerance of ``‖x[T] − x_d‖₂ / max(‖x_d‖₂, ‖x_0‖₂)`` for ``status = "ok"``.
 DEFAULT_TOLERANCE = 1e-8
@@ -225,6 +233,8 @@ def problem_from_dict(d: dict, source: str | None = None, name: str = "steering"
         raise ProblemError(f"the problem must be a table of keys{where}")
     known = {"horizon", "memory", "method", "network", "target", "state", "constraints", "name", "tolerance",
              "sfreq", "units"}
+    if "arrays" in d:
+        raise ProblemError(f"arrays names a file beside the problem file: use load_problem on the file{where}")
     unknown = sorted(set(d) - known)
     if unknown:
         raise ProblemError(f"unknown key(s) {listing(unknown)}{where}")
@@ -310,7 +320,63 @@ def load_problem(path) -> SteeringProblem:
         d = loads_json(text, str(path), ProblemError)  # duplicate keys and NaN refused, as TOML does
     else:
         raise ProblemError(f"{path}: unsupported problem format {suffix!r} (use .toml or .json)")
+    if isinstance(d, dict) and "arrays" in d:
+        d = _with_arrays(d, path)
     return problem_from_dict(d, source=str(path), name=path.stem)
+
+
+def _arrays_path(value, path: Path) -> Path:
+    """The ``arrays`` file of problem ``path``: a relative name inside the problem's folder."""
+    if not isinstance(value, str) or not value.strip():
+        raise ProblemError(f'arrays must be the name of an .npz file beside the problem, got {value!r} in {path}')
+    rel = Path(value)
+    if rel.suffix.lower() != ".npz":
+        raise ProblemError(f"arrays = {value!r} in {path}: the arrays file must be an .npz")
+    folder = path.parent
+    try:
+        confine(folder, rel)
+    except OutputError:
+        raise ProblemError(f"arrays = {value!r} in {path}: the arrays file must lie in the problem's folder "
+                           f"{folder} (no absolute path, '..' or link out of it)") from None
+    return folder / rel
+
+
+def _with_arrays(d: dict, path: Path) -> dict:
+    """``d`` with the members of its ``arrays`` file put in their sections (each key given once)."""
+    import zipfile
+
+    npz = check_input_file(_arrays_path(d["arrays"], path), f"arrays file of {path.name}", ProblemError)
+    d = {k: (dict(v) if isinstance(v, dict) else v) for k, v in d.items() if k != "arrays"}
+    try:
+        with zipfile.ZipFile(npz) as zf:
+            members = zf.infolist()
+            for info in members:
+                key = info.filename.removesuffix(".npy")
+                if key not in ARRAY_KEYS or not info.filename.endswith(".npy"):
+                    raise ProblemError(f"{npz}: unknown member {info.filename!r} (expected {listing(ARRAY_KEYS)}, "
+                                       "each as .npy)")
+                if info.file_size > MAX_ARRAY_BYTES:
+                    raise ProblemError(f"{npz}: member {key} is {info.file_size} bytes uncompressed, more than "
+                                       f"the {MAX_ARRAY_BYTES} an array of a problem can be")
+            with np.load(npz, allow_pickle=False) as arrays:
+                for key in arrays.files:
+                    section, name = key.split(".")
+                    sec = d.setdefault(section, {})
+                    if not isinstance(sec, dict):
+                        continue  # [section] is not a table: problem_from_dict says so
+                    if name in sec:
+                        raise ProblemError(f"{key} is given twice: in {path} and in {npz.name} (give it once)")
+                    a = arrays[key]
+                    if a.dtype.kind not in "iuf":
+                        raise ProblemError(f"{npz}: {key} must hold real numbers, got an array of dtype {a.dtype}")
+                    sec[name] = a
+    except (zipfile.BadZipFile, EOFError) as exc:
+        raise ProblemError(f"{npz}: not a readable .npz archive ({exc})") from None
+    except ValueError as exc:  # a member that is no .npy array, or one of objects (pickles are refused)
+        raise ProblemError(f"{npz}: cannot be read as arrays: {exc}") from None
+    except OSError as exc:
+        raise ProblemError(f"{npz} cannot be read: {exc.strerror or exc}") from None
+    return d
 
 
 def problem_to_dict(problem: SteeringProblem) -> dict:
@@ -363,21 +429,57 @@ def dumps_toml(d: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
-def write_problem(path, problem: SteeringProblem) -> Path:
+def write_problem(path, problem: SteeringProblem, *, arrays="auto") -> Path:
     """Write a problem file (``.toml`` or ``.json``) that ``ecogsteer steer`` accepts; atomic.
+
+    Parameters
+    ----------
+    path : str or Path
+    problem : SteeringProblem
+    arrays : {"auto", True, False}
+        Write the arrays (orders, A, B, x0, xd) into ``<path stem>.npz`` beside
+        the file, named by its ``arrays`` key (``True``), inline as text
+        (``False``), or so above :data:`INLINE_CHANNELS` channels (``"auto"``).
+        The ``.npz`` is written first, then the file that names it.
+
+    Returns
+    -------
+    Path
+        The problem file.
 
     Examples
     --------
-    See :func:`load_problem`.
+    >>> import os, tempfile
+    >>> from ecogsteer.core.model import DTLFON
+    >>> net = DTLFON([0.5, 0.5], [[-0.2, 0.1], [0.0, -0.3]])
+    >>> path = write_problem(os.path.join(tempfile.mkdtemp(), "p.toml"),
+    ...                      SteeringProblem(net, net, x0=[1.0, 0.0], xd=[0.0, 0.0], horizon=5), arrays=True)
+    >>> print(path.read_text().splitlines()[1]);  sorted(os.listdir(path.parent))
+    arrays = "p.npz"
+    ['p.npz', 'p.toml']
+    >>> load_problem(path).network.A.tolist()
+    [[-0.2, 0.1], [0.0, -0.3]]
     """
     path = Path(path)
+    if arrays not in ("auto", True, False):
+        raise ProblemError(f'arrays must be "auto", True or False, got {arrays!r}')
     d = problem_to_dict(problem)
-    if path.suffix.lower() == ".json":
-        text = json.dumps(d, indent=2)
-    elif path.suffix.lower() == ".toml":
-        text = dumps_toml(d)
-    else:
+    if path.suffix.lower() not in (".json", ".toml"):
         raise ProblemError(f"{path}: unsupported problem format (use .toml or .json)")
+    if arrays is True or (arrays == "auto" and problem.network.n > INLINE_CHANNELS):
+        from ..atomic import atomic_savez
+
+        npz = path.with_suffix(".npz")
+        net = problem.network
+        members = dict(zip(ARRAY_KEYS, (net.alpha, net.A, net.B, problem.alpha_d, problem.A_d, problem.x0,
+                                        problem.xd)))
+        for key in ARRAY_KEYS:
+            section, name = key.split(".")
+            del d[section][name]
+        atomic_savez(npz, **members)
+        d = {k: v for k, v in d.items() if v != {}}  # sections whose every key moved to the .npz
+        d = {"name": d.pop("name"), "arrays": npz.name, **d}
+    text = json.dumps(d, indent=2) if path.suffix.lower() == ".json" else dumps_toml(d)
     from ..atomic import atomic_write_text
 
     return atomic_write_text(path, text)

@@ -509,7 +509,8 @@ def export_problem(path, pre: SelectedModel, ictal: SelectedModel, *, x0=None, x
     Parameters
     ----------
     path : str or Path
-        ``.toml`` or ``.json`` (written atomically by :func:`ecogsteer.core.problem.write_problem`).
+        ``.toml`` or ``.json`` (written atomically by :func:`ecogsteer.core.problem.write_problem`); above
+        16 channels its arrays go to the ``.npz`` of the same name beside it, which the file names.
     pre, ictal : SelectedModel
     x0 : array_like, shape (n,), optional
         Initial state in volts, like the estimates; default the last sample

@@ -20,6 +20,8 @@ network control           :func:`average_controllability`,
                           :func:`modal_controllability`, :func:`select_actuators`,
                           :func:`gramian`, :func:`reachability_matrix`,
                           :func:`min_energy_input` …
+onset zone                :func:`onset_zone_statistics`, :func:`cohort_onset_zone_statistics`
+                          (across recordings), :func:`plot_onset_zone_forest`
 figures                   :func:`plot_estimates`, :func:`plot_steering`,
                           :func:`save_figure`, ``es.viz.figures``
 errors                    :class:`EcogsteerError` and its subclasses
@@ -68,12 +70,13 @@ _API = {
     "electrode_gramians": "core.controllability", "gramian_metrics": "core.controllability",
     "steering_energies": "core.controllability", "select_actuators": "core.controllability",
     "time_resolved_control": "core.controllability",
+    "onset_zone_statistics": "core.onset_zone", "cohort_onset_zone_statistics": "core.onset_zone",
     # figures (matplotlib loads on first use)
     "plot_estimates": "api", "plot_steering": "api",
     "plot_alpha_timecourse": "viz.figures", "plot_channel_heatmap": "viz.figures",
     "plot_raw_traces": "viz.figures", "plot_model_heatmaps": "viz.figures", "plot_stability": "viz.figures",
     "plot_network_graph": "viz.figures", "plot_amplification": "viz.figures",
-    "plot_quality_flags": "viz.figures", "save_figure": "viz.figures",
+    "plot_quality_flags": "viz.figures", "plot_onset_zone_forest": "viz.figures", "save_figure": "viz.figures",
     # errors
     "EcogsteerError": "errors", "DivergenceError": "errors", "ProblemError": "errors",
     "RecordingError": "errors", "EstimationError": "errors", "SelectionError": "errors",

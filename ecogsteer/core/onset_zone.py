@@ -29,8 +29,10 @@ import pandas as pd
 from scipy import stats
 
 from ..errors import EcogsteerError
+from ..safety import listing
 
-__all__ = ["OnsetZoneStats", "onset_zone_statistics", "onset_zone_mask", "EXPLORATORY"]
+__all__ = ["OnsetZoneStats", "onset_zone_statistics", "onset_zone_mask", "EXPLORATORY", "CohortOnsetZoneStats",
+           "cohort_onset_zone_statistics", "auc_interval", "EXPLORATORY_COHORT"]
 
 EXPLORATORY = ("Exploratory: one recording; electrodes are spatially correlated, so the permutation null "
                "(exchangeable electrodes) is optimistic; onset-zone labels are clinical judgements; "
@@ -255,3 +257,193 @@ def onset_zone_statistics(values, onset_zone, *, channels=None, metric: str = "m
 
 def _auc(rank_sum, n1, n0):
     return (np.asarray(rank_sum, float) - n1 * (n1 + 1) / 2.0) / (n1 * n0)
+
+
+# --------------------------------------------------------------------------- across recordings
+
+EXPLORATORY_COHORT = ("Exploratory: recordings (patients) are weighted equally; labels are permuted within each "
+                      "recording, which keeps each patient's electrodes and onset-zone size but treats that "
+                      "patient's electrodes as exchangeable (they are spatially correlated, so the null is "
+                      "optimistic); onset-zone labels are clinical judgements; not corrected for the number of "
+                      "metrics compared.")
+
+
+@dataclass(frozen=True)
+class CohortOnsetZoneStats:
+    """Onset-zone vs other electrodes for one metric, per recording and pooled (see :func:`cohort_onset_zone_statistics`).
+
+    Attributes
+    ----------
+    metric, direction : str
+    recordings : pandas.DataFrame
+        One row per recording analysed: ``recording``, ``n_onset``, ``n_other``, ``auc``, ``auc_low``,
+        ``auc_high`` (Newcombe's 95 % interval), ``hedges_g``, ``p_value`` (within the recording,
+        one-sided permutation over its electrodes).
+    mean_auc : float
+        The mean of the recordings' AUCs (each recording counts once).
+    mean_auc_low, mean_auc_high : float
+        95 % interval of that mean over recordings (Student t, ``N − 1`` degrees of freedom; NaN for
+        one recording).
+    p_value : float
+        One-sided permutation p-value of ``mean_auc``: labels permuted within each recording,
+        ``(1 + #{mean_perm >= mean_auc}) / (1 + n_permutations)``.
+    n_permutations, seed : int
+    skipped : dict
+        Recording -> why it was left out (no onset-zone electrode, no other electrode, …).
+    note : str
+        The exploratory caveat.
+    """
+
+    metric: str
+    direction: str
+    recordings: pd.DataFrame = field(compare=False)
+    mean_auc: float
+    mean_auc_low: float
+    mean_auc_high: float
+    p_value: float
+    n_permutations: int
+    seed: int
+    skipped: dict = field(default_factory=dict)
+    note: str = EXPLORATORY_COHORT
+
+    def as_dict(self) -> dict:
+        """The scalars and the per-recording rows (JSON-ready; NaN as None)."""
+        def num(v):
+            return float(v) if np.isfinite(v) else None
+
+        rows = [{k: (num(v) if isinstance(v, float) else (int(v) if isinstance(v, (np.integer,)) else v))
+                 for k, v in r.items()} for r in self.recordings.to_dict("records")]
+        return {"metric": self.metric, "direction": self.direction, "mean_auc": num(self.mean_auc),
+                "mean_auc_interval": [num(self.mean_auc_low), num(self.mean_auc_high)],
+                "p_value": num(self.p_value), "n_permutations": self.n_permutations, "seed": self.seed,
+                "n_recordings": len(rows), "recordings": rows, "skipped": dict(self.skipped), "note": self.note}
+
+
+def auc_interval(auc: float, n1: int, n0: int, level: float = 0.95) -> tuple[float, float]:
+    """Newcombe's score interval for an AUC (the Mann–Whitney ``U / (n₁ n₀)``).
+
+    Method 5 of Newcombe (Stat. Med. 2006, 25:543): the ends are the ``θ`` with
+    ``(AUC − θ)² = z² V(θ)``, ``V(θ) = θ(1−θ)/(n₁n₀) · [1 + N*((1−θ)/(2−θ) + θ/(1+θ))]``,
+    ``N* = (n₁ + n₀)/2 − 1`` (Hanley and McNeil's variance with its two ``Q`` terms in
+    terms of ``θ``).  Unlike ``AUC ± z SE`` it stays in [0, 1] and does not shrink
+    to a point at AUC = 0 or 1.
+
+    Examples
+    --------
+    >>> lo, hi = auc_interval(1.0, 2, 3)
+    >>> 0.3 < lo < 1.0, hi
+    (True, 1.0)
+    """
+    from scipy import optimize
+
+    if n1 < 1 or n0 < 1:
+        raise EcogsteerError(f"an AUC interval needs both groups, got {n1} and {n0} electrodes")
+    z = float(stats.norm.ppf(0.5 + level / 2.0))
+    a = float(auc)
+    nstar = (n1 + n0) / 2.0 - 1.0
+
+    def f(t):
+        v = t * (1.0 - t) / (n1 * n0) * (1.0 + nstar * ((1.0 - t) / (2.0 - t) + t / (1.0 + t)))
+        return (a - t) ** 2 - z * z * v
+
+    # f < 0 just inside the interval; at AUC = 0 or 1 the estimate itself is a root (V = 0): step off it
+    inner = min(max(a, 1e-9), 1.0 - 1e-9)
+    lo = 0.0 if f(0.0) <= 0 else optimize.brentq(f, 0.0, inner, xtol=1e-14)
+    hi = 1.0 if f(1.0) <= 0 else optimize.brentq(f, inner, 1.0, xtol=1e-14)
+    return float(lo), float(hi)
+
+
+def cohort_onset_zone_statistics(table, metric: str, *, direction: str = "higher",
+                                 n_permutations: int = 10_000, seed: int = 0) -> CohortOnsetZoneStats:
+    """Onset-zone vs other electrodes of one per-electrode metric across recordings (exploratory).
+
+    Each recording gives its AUC (the probability that an onset-zone electrode
+    ranks before another of the same recording, :func:`onset_zone_statistics`)
+    with Newcombe's interval (:func:`auc_interval`); the cohort's statistic is
+    the mean AUC, every recording counting once, tested by permuting the labels
+    **within each recording** (a stratified permutation test: each recording keeps
+    its electrodes and its number of onset-zone electrodes).
+
+    Parameters
+    ----------
+    table : pandas.DataFrame
+        One row per electrode: ``recording``, ``onset_zone`` (bool) and the ``metric`` column.
+        Electrodes whose value is not finite are left out (counted per recording).
+    metric : str
+        The column to compare.
+    direction : {"higher", "lower"}
+    n_permutations : int
+    seed : int
+
+    Returns
+    -------
+    CohortOnsetZoneStats
+
+    Raises
+    ------
+    EcogsteerError
+        A missing column, or no recording with both onset-zone and other electrodes.
+
+    Examples
+    --------
+    >>> import pandas as pd
+    >>> t = pd.DataFrame({"recording": ["a"] * 4 + ["b"] * 4, "onset_zone": [1, 0, 0, 0, 1, 1, 0, 0],
+    ...                   "m": [9.0, 1, 2, 3, 5, 6, 1, 2]})
+    >>> res = cohort_onset_zone_statistics(t.astype({"onset_zone": bool}), "m")
+    >>> res.recordings["auc"].tolist(), res.mean_auc
+    ([1.0, 1.0], 1.0)
+    """
+    if direction not in ("higher", "lower"):
+        raise EcogsteerError(f'direction must be "higher" or "lower", got {direction!r}')
+    if not isinstance(table, pd.DataFrame):
+        raise EcogsteerError(f"table must be a pandas DataFrame, got {type(table).__name__}")
+    missing = [c for c in ("recording", "onset_zone", metric) if c not in table.columns]
+    if missing:
+        raise EcogsteerError(f"the electrode table has no column {missing[0]!r} (columns: {listing(table.columns)})")
+    n_permutations = int(n_permutations)
+    if n_permutations < 1:
+        raise EcogsteerError(f"n_permutations must be >= 1, got {n_permutations}")
+    rows, ranks, skipped = [], [], {}
+    for name, grp in table.groupby("recording", sort=False):
+        v = np.asarray(grp[metric], float)
+        soz = np.asarray(grp["onset_zone"], bool)
+        keep = np.isfinite(v)
+        v, soz = v[keep], soz[keep]
+        n1, n0 = int(soz.sum()), int((~soz).sum())
+        if n1 < 1 or n0 < 1:
+            skipped[str(name)] = (f"{n1} onset-zone and {n0} other electrode(s) with a finite {metric}"
+                                  + (f" ({int((~keep).sum())} not finite)" if (~keep).any() else ""))
+            continue
+        st = onset_zone_statistics(v, soz, metric=metric, direction=direction,
+                                   n_permutations=n_permutations, seed=seed)
+        lo, hi = auc_interval(st.auc, n1, n0)
+        rows.append({"recording": str(name), "n_onset": n1, "n_other": n0, "auc": st.auc, "auc_low": lo,
+                     "auc_high": hi, "hedges_g": st.hedges_g, "p_value": st.p_value,
+                     "n_excluded": int((~keep).sum())})
+        ranks.append((stats.rankdata(v if direction == "higher" else -v), n1, n0))
+    if not rows:
+        raise EcogsteerError(f"no recording has both onset-zone and other electrodes with a finite {metric}: "
+                             + "; ".join(f"{k}: {v}" for k, v in skipped.items()))
+    aucs = np.array([r["auc"] for r in rows])
+    N = aucs.size
+    mean = float(aucs.mean())
+    if N > 1:
+        half = float(stats.t.ppf(0.975, N - 1)) * float(aucs.std(ddof=1)) / math.sqrt(N)
+        lo, hi = mean - half, mean + half
+    else:
+        lo = hi = float("nan")
+    # stratified permutation: the null mean AUC of independent relabellings within each recording
+    rng = np.random.default_rng(seed)
+    hits, done = 0, 0
+    while done < n_permutations:
+        b = min(2_000, n_permutations - done)
+        total = np.zeros(b)
+        for r, n1, n0 in ranks:
+            pick = np.argsort(rng.random((b, r.size)), axis=1)[:, :n1]
+            total += _auc(r[pick].sum(axis=1), n1, n0)
+        hits += int(np.sum(total / N >= mean - 1e-12))
+        done += b
+    return CohortOnsetZoneStats(metric=metric, direction=direction, recordings=pd.DataFrame(rows),
+                                mean_auc=mean, mean_auc_low=lo, mean_auc_high=hi,
+                                p_value=(1.0 + hits) / (1.0 + n_permutations), n_permutations=n_permutations,
+                                seed=int(seed), skipped=skipped)

@@ -34,7 +34,7 @@ from ..atomic import atomic_write_bytes
 from . import as_array, as_names
 
 __all__ = [
-    "plot_control_electrodes", "plot_energy_vs_k", "plot_control_energy_curve", "plot_predictability",
+    "plot_control_electrodes", "plot_onset_zone_forest", "plot_energy_vs_k", "plot_control_energy_curve", "plot_predictability",
     "plot_amplification",
     "OKABE_ITO",
     "plot_alpha_timecourse",
@@ -595,6 +595,65 @@ def plot_cohort_changes(rows) -> Figure:
     axes[1].legend(fontsize="small", loc="upper left", bbox_to_anchor=(1.01, 1.0), frameon=False)
     fig.suptitle("Pre-ictal vs ictal, paired by recording (bars: interquartile range over the model's windows)",
                  fontsize="medium")
+    return fig
+
+
+def plot_onset_zone_forest(stats) -> Figure:
+    """Forest plot of the onset-zone AUC of a metric, one row per recording and the cohort mean.
+
+    ``stats`` is a :class:`ecogsteer.core.onset_zone.CohortOnsetZoneStats`, or
+    a sequence of them (one panel per metric).  Each row is a recording's AUC
+    (the chance that an onset-zone electrode ranks before another electrode of
+    the same recording) with Newcombe's 95 % interval; the square's area grows
+    with the recording's electrodes, and the label gives ``onset + other``.
+    The diamond is the mean over recordings with its t interval (a dot when
+    one recording gives no interval); the title gives the permutation p-value
+    (labels permuted within each recording).  Dashed: AUC = 0.5, no difference.
+    Exploratory: see the statistics' ``note``.
+
+    Examples
+    --------
+    >>> import numpy as np, pandas as pd
+    >>> from ecogsteer.core.onset_zone import cohort_onset_zone_statistics
+    >>> rng = np.random.default_rng(0)
+    >>> t = pd.DataFrame({"recording": np.repeat(["a", "b"], 10), "onset_zone": np.tile(np.arange(10) < 2, 2),
+    ...                   "average": rng.normal(size=20)})
+    >>> fig = plot_onset_zone_forest(cohort_onset_zone_statistics(t, "average", n_permutations=100))
+    >>> [x.get_text() for x in fig.axes[0].get_yticklabels()]
+    ['a (2+8)', 'b (2+8)', 'mean over recordings']
+    """
+    items = [stats] if hasattr(stats, "recordings") else list(stats)
+    if not items:
+        raise ValueError("plot_onset_zone_forest needs at least one metric")
+    N = max(len(st.recordings) for st in items)
+    fig = _figure(5.2 * len(items) + 0.8, 1.6 + 0.36 * (N + 2))
+    axes = np.atleast_1d(fig.subplots(1, len(items)))
+    for ax, st in zip(axes, items):
+        rec = st.recordings
+        y = np.arange(len(rec))[::-1] + 2.0
+        auc = as_array(rec["auc"].to_numpy(float), f"{st.metric}: auc", ndim=1)
+        lo = as_array(rec["auc_low"].to_numpy(float), f"{st.metric}: auc_low", ndim=1, shape=auc.shape)
+        hi = as_array(rec["auc_high"].to_numpy(float), f"{st.metric}: auc_high", ndim=1, shape=auc.shape)
+        total = (rec["n_onset"] + rec["n_other"]).to_numpy(float)
+        ax.hlines(y, lo, hi, color="0.35", linewidth=1.4)
+        ax.scatter(auc, y, s=14.0 + 70.0 * np.sqrt(total / total.max()), marker="s", color=_BLUE, zorder=3)
+        m, ml, mh = st.mean_auc, st.mean_auc_low, st.mean_auc_high
+        if np.isfinite(ml) and np.isfinite(mh):
+            ax.fill([ml, m, mh, m], [0.6, 0.9, 0.6, 0.3], color=OKABE_ITO[5], zorder=3)
+        else:
+            ax.scatter([m], [0.6], marker="D", s=50, color=OKABE_ITO[5], zorder=3)
+        ax.axvline(0.5, color="0.3", linestyle="--", linewidth=1.0)
+        ax.set_xlim(-0.02, 1.02)
+        ax.set_ylim(-0.1, N + 2.5)
+        ax.set_yticks(list(y) + [0.6], [f"{r} ({a}+{b})" for r, a, b in zip(rec["recording"], rec["n_onset"],
+                                                                            rec["n_other"])]
+                      + ["mean over recordings"])
+        ax.set_xlabel(f"AUC: onset zone ranks {st.direction}")
+        ival = f" [{ml:.2f}, {mh:.2f}]" if np.isfinite(ml) and np.isfinite(mh) else ""
+        ax.set_title(f"{st.metric}\nmean AUC {m:.2f}{ival}, p = {st.p_value:.2g}", fontsize="medium")
+        _style(ax)
+    fig.suptitle("Onset zone vs other electrodes, per recording (exploratory; p: labels permuted within each "
+                 "recording)", fontsize="medium")
     return fig
 
 

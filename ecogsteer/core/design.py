@@ -182,7 +182,8 @@ def steer(problem: SteeringProblem, target=None, **kwargs) -> SteeringResult:
     design = achieved_loop(net, problem.alpha_d, problem.A_d, K, memory=J)
 
     # the algorithm is chosen by a cheap test (docs/steering-design.md): Gramian or pre-stabilised
-    me = min_energy_steering(net, design, problem.x0, problem.xd, T, K=K, alpha_d=problem.alpha_d, memory=J)
+    me = min_energy_steering(net, design, problem.x0, problem.xd, T, K=K, alpha_d=problem.alpha_d, memory=J,
+                             tolerance=problem.tolerance)
     messages = []
     qp = None
     u_tilde = me.u_tilde

@@ -26,7 +26,7 @@ pre-stabilised loop, which has the same reachable set), and
 :func:`min_energy_prestabilised` computes the same minimum-energy input through
 stable maps only (``u = w − L x`` with ``N(α, A − BL)`` stable, projected PCG);
 :func:`min_energy_steering` chooses between the two by a cheap test
-(``κ(W_T) <= 1e8``).
+(``κ(W_T) <= 1e8``, and the design loop's amplification times ``2⁻⁵³`` well below the tolerance).
 """
 
 from __future__ import annotations
@@ -55,6 +55,7 @@ __all__ = [
     "reachability_rank",
     "min_energy_prestabilised",
     "min_energy_steering",
+    "recursion_floor",
 ]
 
 
@@ -750,10 +751,30 @@ def _pcg(Mop, c, w0, project, prec, tol, maxiter):
     gn = np.sqrt(np.sum(grad ** 2, axis=(0, 1)))
     return w, it, float(np.max(pg / np.maximum(np.maximum(g0, gn), 1e-300)))
 
+#: The Gramian route forms ``x`` and ``u`` by a float64 recursion through the design loop: it is kept
+#: only when that loop's amplification times ``2⁻⁵³`` stays below this fraction of the tolerance.
+_RECURSION_MARGIN = 1e-2
+
+
+def recursion_floor(design_loop: MemoryLoop, horizon: int) -> tuple[float, float]:
+    """``(a, 2⁻⁵³ a)``: the design loop's amplification over the horizon and the rounding floor of a recursion.
+
+    A float64 forward recursion through a loop carries the rounding of each
+    step to ``x[T]`` multiplied by the loop's transition matrices, so its
+    relative accuracy is no better than ``2⁻⁵³ · max_t a(t)``, ``a`` the
+    amplification of :func:`ecogsteer.core.verify.amplification` (``inf`` when
+    it leaves the float64 range).
+    """
+    from .verify import amplification
+
+    a = float(np.max(amplification(as_loop(design_loop, name="design_loop"), horizon)[0]))
+    return a, 2.0 ** -53 * a
+
+
 @one_blas_thread
 def min_energy_steering(network, design_loop: MemoryLoop, x0, xd, horizon: int, K=None, alpha_d=None,
                         memory=None, H: np.ndarray | None = None, free: np.ndarray | None = None,
-                        method: str = "auto") -> MinEnergyResult:
+                        method: str = "auto", tolerance: float = 1e-8) -> MinEnergyResult:
     """The minimum-energy input of a steering problem, by the algorithm a cheap test chooses.
 
     ``design_loop`` is the loop the input ``ũ`` is designed on (the achieved
@@ -761,12 +782,18 @@ def min_energy_steering(network, design_loop: MemoryLoop, x0, xd, horizon: int, 
     orders ``alpha_d``, truncated at ``memory``; see
     :func:`~ecogsteer.core.steering.achieved_loop`).
 
-    The test (``method = "auto"``): the blocks ``G_k B`` of the design loop are
-    computed anyway (one propagation); when the Cholesky factor of ``W_T``
-    exists with ``κ(W_T) <= 1e8`` the Gramian design is used as before (fast,
-    and accurate to ``O(ε κ(W_T))`` before refinement).  Otherwise — the design
-    loop grows, ``W_T`` is too ill conditioned, or the blocks leave the float64
-    range — the design is computed by :func:`min_energy_prestabilised` with a
+    The test (``method = "auto"``) asks what limits the accuracy.  The Gramian
+    route forms the trajectory and ``u = ũ − K x − …`` by a float64 recursion
+    through the design loop (the target network with full memory), whose
+    rounding grows with that loop's amplification ``a_d`` over the horizon
+    (:func:`recursion_floor`); so it is used only when ``2⁻⁵³ a_d <=
+    10⁻² · tolerance`` *and* the Cholesky factor of ``W_T`` exists with
+    ``κ(W_T) <= 1e8`` (fast, and accurate to ``O(ε κ(W_T))`` before
+    refinement).  Otherwise — the design loop amplifies the recursion's
+    rounding beyond the tolerance, ``W_T`` is too ill conditioned, or the
+    blocks leave the float64 range — the design is computed by
+    :func:`min_energy_prestabilised` (trajectory and ``u`` through stable maps
+    only) with a
     gain from :func:`~ecogsteer.core.feedback.stabilising_gain` (``L = 0`` when the
     network is stable).  When no stabilising gain is found, the thin-QR
     Gramian route is the fallback and the rank is decided by
@@ -795,10 +822,21 @@ def min_energy_steering(network, design_loop: MemoryLoop, x0, xd, horizon: int, 
             why = "the design loop's blocks G_k B leave the float64 range"
         if H is not None:
             factor = _well_conditioned_factor(H)
-            if factor is not None:
+            amp_d, floor_d = (None, 0.0) if (factor is None or method == "gramian") else recursion_floor(
+                design_loop, horizon)
+            if factor is not None and floor_d <= _RECURSION_MARGIN * tolerance:
                 return replace(_gramian_design(H, free, xd, factor),
-                               choice=f"kappa(W_T) = {factor[2]:.3g} <= {_CHOL_MAX_COND:.0e}: Gramian (Cholesky)")
-            why = "W_T has no Cholesky factor with kappa(W_T) <= 1e8"
+                               choice=f"kappa(W_T) = {factor[2]:.3g} <= {_CHOL_MAX_COND:.0e}"
+                               + ("" if amp_d is None else
+                                  f" and the design loop amplifies by {amp_d:.3g} (recursion floor "
+                                  f"{floor_d:.2g} <= {_RECURSION_MARGIN:g} x tolerance)") + ": Gramian (Cholesky)")
+            if factor is not None and method != "gramian":
+                amp_txt = "beyond 1e308" if not np.isfinite(amp_d) else f"{amp_d:.3g}"
+                why = (f"kappa(W_T) = {factor[2]:.3g} is small, but the design loop amplifies by {amp_txt} over "
+                       f"the horizon, so a float64 recursion through it is accurate only to about {floor_d:.2g} "
+                       f"(> {_RECURSION_MARGIN:g} x tolerance {tolerance:g})")
+            else:
+                why = "W_T has no Cholesky factor with kappa(W_T) <= 1e8"
             if method == "gramian":
                 return replace(_gramian_design(H, free, xd, None), choice="forced (method='gramian'): thin QR")
     gain = stabilising_gain(network.alpha, network.A, network.B)

@@ -182,27 +182,31 @@ def run(A, B, WH, WL, nl, LM, hasL, U, Lfb, XN, fb, XH, XL, UH, UL, block):
                 uh = U[k, q]
                 ul = 0.0
                 if fb:
-                    # v = L[k, q, :] (x[k] − x_nominal[k])
+                    # v = Σ_{j<=min(k,J)} L[k, j, q, :] (x[k−j] − x_nominal[k−j])
                     vh = 0.0
                     ve = 0.0
-                    for l in range(n):
-                        y = -XN[k, l]
-                        s_ = XH[k, l] + y
-                        bb = s_ - XH[k, l]
-                        e_ = (XH[k, l] - (s_ - bb)) + (y - bb)
-                        e_ += XL[k, l]
-                        d_h = s_ + e_
-                        bb = d_h - s_
-                        d_l = (s_ - (d_h - bb)) + (e_ - bb)
-                        g = Lfb[k, q, l]
-                        pr = g * d_h
-                        g1, g2 = split_scalar(g)
-                        e1, e2 = split_scalar(d_h)
-                        pe = g2 * e2 - (((pr - g1 * e1) - g2 * e1) - g1 * e2)
-                        t = vh + pr
-                        bb = t - vh
-                        ve += (vh - (t - bb)) + (pr - bb) + pe + g * d_l
-                        vh = t
+                    for jj in range(min(k, Lfb.shape[1] - 1) + 1):
+                        sk = k - jj
+                        for l in range(n):
+                            g = Lfb[k, jj, q, l]
+                            if g == 0.0:
+                                continue
+                            y = -XN[sk, l]
+                            s_ = XH[sk, l] + y
+                            bb = s_ - XH[sk, l]
+                            e_ = (XH[sk, l] - (s_ - bb)) + (y - bb)
+                            e_ += XL[sk, l]
+                            d_h = s_ + e_
+                            bb = d_h - s_
+                            d_l = (s_ - (d_h - bb)) + (e_ - bb)
+                            pr = g * d_h
+                            g1, g2 = split_scalar(g)
+                            e1, e2 = split_scalar(d_h)
+                            pe = g2 * e2 - (((pr - g1 * e1) - g2 * e1) - g1 * e2)
+                            t = vh + pr
+                            bb = t - vh
+                            ve += (vh - (t - bb)) + (pr - bb) + pe + g * d_l
+                            vh = t
                     # u = U − v
                     t = uh - vh
                     bb = t - uh
@@ -236,7 +240,8 @@ def run(A, B, WH, WL, nl, LM, hasL, U, Lfb, XN, fb, XH, XL, UH, UL, block):
 
 @_jit
 def probes_tv(A, B, WH, nl, LM, hasL, Lfb, X):
-    # float64 propagation of probe columns under x[k+1] = (A − B L[k]) x[k] − Σ_r L_r Σ_j ψ_r x[k−j]
+    # float64 propagation of probe columns under
+    # x[k+1] = A x[k] − B Σ_{j<=min(k,J)} L[k, j] x[k−j] − Σ_r L_r Σ_j ψ_r x[k−j]
     T = X.shape[0] - 1
     n = A.shape[0]
     m = X.shape[2]
@@ -244,7 +249,8 @@ def probes_tv(A, B, WH, nl, LM, hasL, Lfb, X):
     C = np.zeros((n, m))
     for k in range(T):
         acc = A @ X[k]
-        acc -= B @ (Lfb[k] @ X[k])
+        for jj in range(min(k, Lfb.shape[1] - 1) + 1):
+            acc -= B @ (np.ascontiguousarray(Lfb[k, jj]) @ X[k - jj])
         for r in range(R):
             C[:] = 0.0
             lo = max(0, k - nl[r] + 1)

@@ -25,7 +25,7 @@ from .qp import solve_energy_qp
 from ._threads import one_blas_thread
 from .model import DivergenceError, propagate, simulate
 from .problem import SteeringProblem
-from .feedback import FeedbackForm, feedback_form
+from .feedback import FeedbackForm, feedback_form, open_loop_limit
 from .verify import amplification
 from .reachability import min_energy_steering, transition_matrices
 from .steering import (Feasibility, achieved_loop, closed_loop, combined_input, diagnose, input_projector,
@@ -60,7 +60,8 @@ class SteeringResult:
     amplification: np.ndarray | None = None  # (T+1,) a(t) of the original network (ecogsteer.core.verify)
     L: np.ndarray | None = None          # (T, p, n) tracking gain of u_k = u[k] − L[k](x[k] − x_nominal[k])
     x_nominal: np.ndarray | None = None  # (T+1, n) the designed trajectory the law tracks
-    x_feedback: np.ndarray | None = None  # (T+1, n) original network under the tracking law (float64)
+    x_feedback: np.ndarray | None = None  # (T+1, n) original network under the tracking law
+    L_history: np.ndarray | None = None  # (T, J+1, p, n) memory law u_k = u[k] − Σ_j L_history[k, j] e[k−j]
 
     def __repr__(self) -> str:
         s = self.summary
@@ -89,6 +90,9 @@ class SteeringResult:
             out["amplification_original"] = self.amplification
         if self.L is not None:
             out["L"] = self.L
+            out["x_nominal"] = self.x_nominal
+        if self.L_history is not None:
+            out["L_history"] = np.ascontiguousarray(self.L_history)
             out["x_nominal"] = self.x_nominal
         if self.x_feedback is not None:
             out["x_feedback"] = self.x_feedback
@@ -217,17 +221,24 @@ def steer(problem: SteeringProblem, target=None, **kwargs) -> SteeringResult:
     except DivergenceError as exc:
         x_target = None
         messages.append(f"The target network itself diverges under u_tilde ({exc}).")
-    # the design's tracking law u_k = u[k] − L[k](x[k] − x_nominal[k]), when it has one: (L, x_nominal)
+    # the design's tracking law u_k = u[k] − L[k](x[k] − x_nominal[k]), when it has one: (L, x_nominal);
+    # where no static gain exists, the memory law u_k = u[k] − Σ_j L_history[k, j](x[k−j] − x_nominal[k−j])
+    if fb.needed and not fb.available:
+        why = fb.memory.method if fb.memory is not None else "no stabilising gain"
+        messages.append(f"A feedback law is needed (the original network amplifies by {fb.amplification:.3g}) "
+                        f"but none is available: {why}.")
     L_seq = fb.L_sequence(T)
-    feedback = None if L_seq is None else (L_seq, fb.x_nominal)
+    L_hist = fb.L_history(T)
+    feedback = (L_seq, fb.x_nominal) if L_seq is not None else (
+        (L_hist, fb.x_nominal) if L_hist is not None else None)
     x, summary, amp = summarise(problem, feas, K, design, u, u_tilde, me=me, qp=qp, feedback=feedback,
                                 messages=messages, amp=amp_orig)
     # ---- design algorithm, scale-aware rank and feedback gain (issue 9; docs/steering-design.md)
     summary.update(_design_fields(me, fb))
     return SteeringResult(problem=problem, u=u, u_tilde=u_tilde, x=x, x_design=x_design,
                           x_target=x_target, K=K, feasibility=feas, summary=summary, amplification=amp,
-                          L=L_seq, x_nominal=fb.x_nominal if L_seq is not None else None,
-                          x_feedback=fb.x_closed_loop)
+                          L=L_seq, x_nominal=fb.x_nominal if feedback is not None else None,
+                          x_feedback=fb.x_closed_loop, L_history=L_hist)
 
 
 def _violations(problem, u, u_tilde, x) -> str:
@@ -377,7 +388,7 @@ def summarise(problem, feas, K, design_loop, u, u_tilde, *, me, qp=None, feedbac
 
     orig = amplification_summary(amp_orig[0], amp_orig[1], n, sfreq)
     growth_o = float(np.max(amp_orig[0]))
-    floor = _EPS64 * growth_o
+    floor = open_loop_limit(amp_orig[0])        # the one open-loop limit (feedback_design reports it too)
     longest = longest_accurate_horizon(amp_orig[0], tol, orig["growth_rate_per_step"])
 
     violated = []
@@ -432,9 +443,16 @@ def summarise(problem, feas, K, design_loop, u, u_tilde, *, me, qp=None, feedbac
         L_fb, x_nom = feedback
         ver_fb = verify(net, problem.x0, u, problem.xd, L=L_fb, x_nominal=x_nom, tolerance=tol)
         fb_status = {"reached": "ok", "missed": "inaccurate", "inconclusive": "unverified"}[ver_fb.verdict]
-        messages.append(f"Feedback form u_k = u[k] - L[k](x[k] - x_nominal[k]): x[T] within "
-                        f"{ver_fb.relative_error:.3g} of x_d ({fb_status}; closed-loop amplification "
-                        f"{ver_fb.growth:.3g}, verified in double-double; open-loop floor {floor:.2g}).")
+        law = ("Feedback form u_k = u[k] - L[k](x[k] - x_nominal[k])" if np.ndim(L_fb) == 3 else
+               f"Memory feedback law u_k = u[k] - sum_{{j<={L_fb.shape[1] - 1}}} L_history[k, j]"
+               "(x[k-j] - x_nominal[k-j])")
+        floor_txt = "beyond 1e308" if not np.isfinite(floor) else f"{floor:.2g}"
+        if fb_status == "ok" and status not in ("ok", "parameters_unreachable"):
+            messages.append(f"The open-loop u cannot reach x_d to the tolerance (verified error {rel:.3g}, "
+                            f"open-loop floor {floor_txt}); the feedback law can:")
+        messages.append(f"{law}: x[T] within {ver_fb.relative_error:.3g} of x_d ({fb_status}; closed-loop "
+                        f"amplification {ver_fb.growth:.3g}, verified in double-double on the full-memory "
+                        f"network; open-loop floor {floor_txt}).")
     messages += feas.messages()
     if alpha_unsteered:
         messages.append(f"Along the trajectory, Theorem 2 (ii) fails on channel index "
@@ -466,6 +484,7 @@ def summarise(problem, feas, K, design_loop, u, u_tilde, *, me, qp=None, feedbac
         "amplification_original": orig,
         "amplification_target": targ,
         "open_loop_limit_relative": _finite(floor),
+        "open_loop_limit_overflows": bool(not np.isfinite(floor)),
         "longest_accurate_horizon": longest,
         "longest_accurate_horizon_seconds": None if (longest is None or not sfreq) else longest / sfreq,
         "energy_u": float(np.sum(u ** 2)),

@@ -39,7 +39,8 @@ from scipy import linalg
 from .fractional import _gl_recursion, as_orders, gl_weights
 from .model import DTLFON, StabilityReport, as_matrix, as_network, propagate, stability_long_memory
 
-__all__ = ["StabilisingGain", "markov_realisation", "stabilising_gain", "tracking_input",
+__all__ = ["StabilisingGain", "markov_realisation", "stabilising_gain", "MemoryGain", "memory_gain",
+           "open_loop_limit", "tracking_input",
            "simulate_tracking", "FeedbackForm", "feedback_form",
            "FEEDBACK_GROWTH"]
 
@@ -103,15 +104,19 @@ def markov_realisation(alpha, A, B, lags: int) -> tuple[np.ndarray, np.ndarray]:
     return F, G
 
 
-def _lqr_state_gain(alpha, A, B, lags, q):
+def _lqr_gain(alpha, A, B, lags, q):
+    """Discrete LQR gain ``(p, n·lags)`` of the ``lags``-lag realisation (``Q = q I`` on ``x[k]``, ``R = I``)."""
     F, G = markov_realisation(alpha, A, B, lags)
     n, p = B.shape
     Q = np.zeros_like(F)
     Q[:n, :n] = q * np.eye(n)
     Q += 1e-10 * np.eye(F.shape[0])  # detectability of the delayed states
     P = linalg.solve_discrete_are(F, G, Q, np.eye(p))
-    Kx = np.linalg.solve(np.eye(p) + G.T @ P @ G, G.T @ P @ F)
-    return Kx[:, :n]
+    return np.linalg.solve(np.eye(p) + G.T @ P @ G, G.T @ P @ F)
+
+
+def _lqr_state_gain(alpha, A, B, lags, q):
+    return _lqr_gain(alpha, A, B, lags, q)[:, : np.shape(A)[0]]
 
 
 def stabilising_gain(alpha, A, B, *, n_points: int = 2048) -> StabilisingGain:
@@ -162,6 +167,132 @@ def stabilising_gain(alpha, A, B, *, n_points: int = 2048) -> StabilisingGain:
     return StabilisingGain(None, "no candidate gain passed the exact long-memory test", None, tuple(tried))
 
 
+#: Largest tail ``Σ_{m>J+1} |ψ(α_i, m)|`` the deadbeat memory law leaves (small-gain margin 1/(1 − τ) <= 4/3).
+_DEADBEAT_TAIL = 0.25
+#: A memory gain proposed by LQR is accepted when the closed loop's amplification over the horizon stays below this.
+_MEMORY_GROWTH = 1e3
+
+
+@dataclass(frozen=True)
+class MemoryGain:
+    """A memory gain ``L_j`` (J+1, p, n) of the law ``u_k = u[k] − Σ_{j<=J} L_j (x[k−j] − x_nominal[k−j])``.
+
+    ``closed_loop_bound``: a guaranteed bound on the closed loop's amplification
+    over the horizon (deadbeat law: ``1/(1 − τ)``), or ``None``;
+    ``closed_loop_amplification``: the measured one (probes, float64, on the
+    full-memory closed loop; stable, so the probes are accurate).
+    """
+
+    L: np.ndarray | None
+    method: str
+    tail: float | None = None
+    closed_loop_bound: float | None = None
+    closed_loop_amplification: float | None = None
+    tried: tuple = ()
+
+    @property
+    def found(self) -> bool:
+        return self.L is not None
+
+    @property
+    def lags(self) -> int | None:
+        return None if self.L is None else self.L.shape[0] - 1
+
+    def history(self, horizon: int) -> np.ndarray:
+        """``L_history`` (T, J+1, p, n): the constant law at every step (a read-only broadcast view)."""
+        return np.broadcast_to(self.L, (int(horizon),) + self.L.shape)
+
+    def as_dict(self) -> dict:
+        out = {"found": self.found, "method": self.method, "tried": list(self.tried), "lags": self.lags}
+        if self.L is not None:
+            out["L_norm"] = float(np.linalg.norm(self.L[0], 2))
+        for k in ("tail", "closed_loop_bound", "closed_loop_amplification"):
+            v = getattr(self, k)
+            out[k] = None if v is None or not np.isfinite(v) else float(v)
+        return out
+
+
+def memory_gain(alpha, A, B, horizon: int, *, max_lags: int = 256) -> MemoryGain:
+    """A memory feedback gain for ``N(α, A, B)``, which no static gain may stabilise (α ≥ 2).
+
+    The error ``e = x − x_nominal`` of the law
+    ``u_k = u[k] − Σ_{j=0}^{J} L_j e[k−j]`` obeys
+    ``e[k+1] = (A − D^α_1 − B L_0) e[k] − Σ_{j=1}^{k} (D^α_{j+1} + B L_j) e[k−j]``
+    (``L_j = 0`` for ``j > J``), paper Eq. (1).  For ``α > 2`` the set of
+    stable scalar coefficients of ``Δ^α x[k+1] = a x[k]`` is empty, so only
+    a gain on the memory can stabilise it.
+
+    * **B of full row rank (deadbeat).**  ``L_0 = B⁺(A − D^α_1)``,
+      ``L_j = −B⁺ D^α_{j+1}`` (``1 <= j <= J``) cancel the current term and the
+      first ``J`` lags of the memory: ``e[k+1] = −Σ_{J<j<=k} D^α_{j+1} e[k−j]``,
+      diagonal, and with the tail ``τ = max_i Σ_{m=J+2}^{T+1} |ψ(α_i, m)|`` each
+      channel obeys ``max |e_i| <= max |r_i| / (1 − τ)`` for any injected error
+      ``r`` (small gain).  ``J`` is the least with ``τ <= 1/4``.
+    * **p < n.**  The LQR gain (``Q = qI`` on ``x[k]``, ``R = I``) of the
+      ``m``-lag realisation (:func:`markov_realisation`), ``L_j`` its ``j``-th
+      block, for ``m ∈ {2, 4, 8, 16, 32}`` and ``q ∈ {1, 10}``; the first whose
+      full-memory closed loop amplifies by at most 1e3 over the horizon
+      (probes, :func:`~ecogsteer.core.verify.amplification`) is kept.
+
+    Any law found is verified again on the full-memory closed loop in
+    double-double by the caller (:func:`feedback_form`, ``steer``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> g = memory_gain([2.2, 2.1], [[-0.05, 0.0], [0.0, -0.01]], np.eye(2), 1000)
+    >>> g.method.startswith("deadbeat"), g.lags, bool(g.closed_loop_bound < 1.34)
+    (True, 2, True)
+    """
+    from .verify import amplification
+
+    a = as_orders(alpha)
+    n = a.size
+    A = as_matrix(A, "A", (n, n))
+    B = as_matrix(B, "B", (n, None))
+    p = B.shape[1]
+    T = int(horizon)
+    if T < 1:
+        raise ValueError(f"memory_gain: horizon must be a positive number of steps, got {horizon!r}")
+    w = gl_weights(a, T + 2)                                # ψ(α, m), m = 0 … T+1
+    tried = []
+    if p and np.linalg.matrix_rank(B) == n:
+        tried.append("deadbeat (full row rank B)")
+        absw = np.abs(w[2:])                                # |ψ(α, m)|, m = 2 … T+1
+        # τ(J) = max_i Σ_{m=J+2}^{T+1} |ψ(α_i, m)|, J = 0 … T−1
+        tails = np.cumsum(absw[::-1], axis=0)[::-1].max(axis=1)
+        ok = np.flatnonzero(tails <= _DEADBEAT_TAIL)
+        J = int(min(ok[0] if ok.size else T - 1, max_lags, T - 1))
+        tau = float(tails[J]) if J < tails.shape[0] else 0.0
+        if tau < 1.0:
+            Bp = np.linalg.pinv(B)
+            L = np.empty((J + 1, p, n))
+            L[0] = Bp @ (A - np.diag(w[1]))
+            for j in range(1, J + 1):
+                L[j] = -Bp * w[j + 1][None, :]             # −B⁺ diag(ψ(α, j+1))
+            amp = float(np.max(amplification(DTLFON(a, A, B), T, L=np.broadcast_to(L, (T,) + L.shape))[0]))
+            return MemoryGain(L, f"deadbeat: the memory's first {J} lags cancelled (tail {tau:.2g})", tau,
+                              1.0 / (1.0 - tau), amp, tuple(tried))
+    for m in (2, 4, 8, 16, 32):
+        if n * m > 600 or m > T:
+            continue
+        for q in (1.0, 10.0):
+            name = f"LQR on the {m}-lag realisation (Q = {q:g} I, R = I)"
+            tried.append(name)
+            try:
+                Kx = _lqr_gain(a, A, B, m, q)
+            except (linalg.LinAlgError, ValueError, np.linalg.LinAlgError):
+                continue
+            if not np.all(np.isfinite(Kx)):
+                continue
+            L = np.ascontiguousarray(Kx.reshape(p, m, n).transpose(1, 0, 2))
+            amp = float(np.max(amplification(DTLFON(a, A, B), T, L=np.broadcast_to(L, (T,) + L.shape))[0]))
+            if amp <= _MEMORY_GROWTH:
+                return MemoryGain(L, name, None, None, amp, tuple(tried))
+    return MemoryGain(None, "no memory gain found (deadbeat needs B of full row rank; no LQR candidate kept "
+                      f"the closed loop's amplification below {_MEMORY_GROWTH:g})", tried=tuple(tried))
+
+
 def tracking_input(u, L, x, x_nominal) -> np.ndarray:
     """The tracking law ``u_k = u[k] − L[k](x[k] − x_nominal[k])`` for ``k < T``.
 
@@ -197,18 +328,36 @@ def simulate_tracking(network: DTLFON, x0, u, L, x_nominal, memory=None) -> tupl
     return x, tracking_input(u, L, x, xn)
 
 
+def open_loop_limit(amplification) -> float:
+    """The open-loop floor ``2⁻⁵³ · max_t a(t)``: no float64 open-loop input is accurate beyond it (relative).
+
+    The rounding of ``u`` itself, amplified by the original network
+    (``a`` from :func:`ecogsteer.core.verify.amplification`).  ``inf`` when the
+    amplification overflows (reported as such, never as a number).
+    """
+    a = np.asarray(amplification, float)
+    g = float(np.max(a)) if a.size else 1.0
+    return 2.0 ** -53 * g if np.isfinite(g) else float("inf")
+
+
+def _json_number(v):
+    return float(v) if v is not None and np.isfinite(v) else None
+
+
 @dataclass(frozen=True)
 class FeedbackForm:
     """The tracking form ``u_k = u[k] − L (x[k] − x_nominal[k])`` of a design, when it is needed.
 
     ``needed``: the original network amplifies by more than
     :data:`FEEDBACK_GROWTH` over the horizon (:func:`ecogsteer.core.verify.amplification`),
-    so the open-loop ``u`` is limited to about ``open_loop_limit`` (relative to
-    ``‖x_d‖``): ``ε`` times the amplification times the size of the trajectory
-    and of ``B u``.  ``L`` is
-    ``None`` when the form is not needed or no stabilising gain was found.
-    ``x_closed_loop`` is the float64 simulation of the original network under
-    the law (a stable loop: its rounding is not amplified).
+    so the open-loop ``u`` is limited to about ``open_loop_limit``
+    (:func:`open_loop_limit`, relative; the same number as the summary's
+    top-level ``open_loop_limit_relative``).  ``L`` is the static gain, ``None``
+    when the form is not needed or no static stabilising gain was found; then
+    ``memory`` holds the memory law (:func:`memory_gain`) and
+    :meth:`L_history` its gain.  ``x_closed_loop`` is the original network
+    under the law: a float64 simulation of the stable loop ``N(α, A − BL)``
+    for a static gain, the double-double replay for the memory law.
     """
 
     needed: bool
@@ -220,27 +369,47 @@ class FeedbackForm:
     u_closed_loop: np.ndarray | None = field(repr=False, default=None)
     final_error: float | None = None
     final_error_relative: float | None = None
+    memory: MemoryGain | None = None
 
     @property
     def L(self) -> np.ndarray | None:
+        """The static gain (p, n), when it suffices."""
         return self.gain.L if (self.needed and self.gain is not None and self.gain.found) else None
+
+    @property
+    def available(self) -> bool:
+        return self.L is not None or (self.needed and self.memory is not None and self.memory.found)
 
     def L_sequence(self, horizon: int) -> np.ndarray | None:
         """``L[k]`` for ``k = 0 … T−1``, shape (T, p, n) (the gain is constant), or None."""
         L = self.L
         return None if L is None else np.repeat(L[None], int(horizon), axis=0)
 
+    def L_history(self, horizon: int) -> np.ndarray | None:
+        """The memory law's ``L_history`` (T, J+1, p, n), when no static gain suffices, or None."""
+        if self.L is not None or not self.needed or self.memory is None or not self.memory.found:
+            return None
+        return self.memory.history(horizon)
+
     def as_dict(self) -> dict:
-        out = {"needed": bool(self.needed), "available": self.L is not None,
-               "original_amplification": float(self.amplification),
-               "open_loop_limit_relative": float(self.open_loop_limit),
+        out = {"needed": bool(self.needed), "available": self.available,
+               "original_amplification": _json_number(self.amplification),
+               "amplification_overflows": bool(not np.isfinite(self.amplification)),
+               "open_loop_limit_relative": _json_number(self.open_loop_limit),
                "growth_threshold": FEEDBACK_GROWTH}
         if self.gain is not None and self.needed:
             out["gain"] = self.gain.as_dict()
+        if self.memory is not None and self.needed:
+            out["law"] = "memory" if self.memory.found else "none"
+            out["memory_gain"] = self.memory.as_dict()
+        elif self.L is not None:
+            out["law"] = "static"
         if self.final_error is not None:
-            out["closed_loop_final_error"] = float(self.final_error)
-            out["closed_loop_final_error_relative"] = float(self.final_error_relative)
-            out["closed_loop_check"] = "float64 simulation of the stable closed loop N(alpha, A - BL, B)"
+            out["closed_loop_final_error"] = _json_number(self.final_error)
+            out["closed_loop_final_error_relative"] = _json_number(self.final_error_relative)
+            out["closed_loop_check"] = (
+                "float64 simulation of the stable closed loop N(alpha, A - BL, B)" if self.L is not None else
+                "double-double simulation of the full-memory closed loop under the memory law")
             out["peak_u_closed_loop"] = float(np.abs(self.u_closed_loop).max()) if self.u_closed_loop.size else 0.0
         return out
 
@@ -254,30 +423,38 @@ def feedback_form(network: DTLFON, x0, xd, u, x_nominal, gain: StabilisingGain |
     error dynamics are those of ``N(α, A − BL)``.  ``gain`` is reused when it
     stabilises ``network`` (e.g. the pre-stabilising gain of the design);
     otherwise :func:`stabilising_gain` is called — only when the form is
-    needed (growth above :data:`FEEDBACK_GROWTH`).  ``amp``: the network's
-    amplification over the horizon, when the caller has computed it.
+    needed (growth above :data:`FEEDBACK_GROWTH`).  When no static gain is
+    found (no static gain exists for ``α > 2``), the memory law of
+    :func:`memory_gain` is built and run on the full-memory network in
+    double-double (:func:`~ecogsteer.core.verify.simulate_dd`).  ``amp``: the
+    network's amplification over the horizon, when the caller has computed it.
     """
     network = as_network(network, name="network")
     u = np.asarray(u, float)
     xn = np.asarray(x_nominal, float)
     xd = np.asarray(xd, float)
     T = u.shape[0]
-    if amp is None:
-        from .verify import amplification
+    from .verify import amplification, error_scale, simulate_dd
 
+    if amp is None:
         amp = float(np.max(amplification(network, T)[0]))
-    eps = np.finfo(float).eps
-    scale = max(float(np.abs(xn).max()) if xn.size else 0.0,
-                float(np.abs(u @ network.B.T).max()) if u.size else 0.0, float(np.abs(x0).max()))
-    limit = eps * amp * scale / max(float(np.linalg.norm(xd)), 1e-300)
+    amp = float(amp)
+    limit = open_loop_limit(amp)              # the one open-loop limit (design.summarise reports the same)
     needed = amp > FEEDBACK_GROWTH
     if not needed:
         return FeedbackForm(False, amp, limit, None, None)
     if gain is None or not gain.found:
         gain = stabilising_gain(network.alpha, network.A, network.B)
-    if not gain.found:
-        return FeedbackForm(True, amp, limit, gain, xn)
-    x_cl, u_cl = simulate_tracking(network, x0, u, gain.L, xn)
-    err = float(np.linalg.norm(x_cl[-1] - xd))
-    return FeedbackForm(True, amp, limit, gain, xn, x_cl, u_cl, err,
-                        err / max(float(np.linalg.norm(xd)), 1e-300))
+    scale = error_scale(x0, xd)
+    if gain.found:
+        x_cl, u_cl = simulate_tracking(network, x0, u, gain.L, xn)
+        err = float(np.linalg.norm(x_cl[-1] - xd))
+        return FeedbackForm(True, amp, limit, gain, xn, x_cl, u_cl, err, err / scale)
+    # no static gain (α > 2, or none found): the memory law, run on the full-memory loop in double-double
+    mem = memory_gain(network.alpha, network.A, network.B, T)
+    if not mem.found:
+        return FeedbackForm(True, amp, limit, gain, xn, memory=mem)
+    traj = simulate_dd(network, x0, u, L=mem.history(T), x_nominal=xn)
+    x_cl, u_cl = traj.x, traj.u
+    err = float(np.linalg.norm((traj.x_hi[-1] - xd) + traj.x_lo[-1])) if not traj.diverged else float("inf")
+    return FeedbackForm(True, amp, limit, gain, xn, x_cl, u_cl, err, err / scale, memory=mem)

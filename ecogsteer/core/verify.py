@@ -16,8 +16,9 @@ Two forms of the input are replayed:
 
 - open loop, ``u[k]`` as stored;
 - the tracking law ``u_k = u[k] − L[k] (x[k] − x_nominal[k])`` on the
-  measured state (the feedback form of a design), evaluated in double-double
-  at every step.
+  measured state (the feedback form of a design), or its memory form
+  ``u_k = u[k] − Σ_{j<=J} L[k, j] (x[k−j] − x_nominal[k−j])``, evaluated in
+  double-double at every step.
 
 Attainable accuracy
 -------------------
@@ -81,6 +82,7 @@ __all__ = [
     "amplification",
     "verify",
     "error_scale",
+    "feedback_lags",
     "ROUNDING_DD",
 ]
 
@@ -243,15 +245,29 @@ def _as_loop(model, memory=None) -> MemoryLoop:
     return MemoryLoop(net.A, net.B, (MemoryTerm(None, net.alpha, as_memory(memory)),))
 
 
+def feedback_lags(L, T, n, p) -> np.ndarray:
+    """A tracking gain as lags ``(T, J+1, p, n)``: ``L[k]`` (T, p, n) is the law with ``J = 0``.
+
+    The law is ``u_k = u[k] − Σ_{j=0}^{min(k,J)} L[k, j] (x[k−j] − x_nominal[k−j])``.
+    A one-line ``ValueError`` names a wrong shape or non-finite entries.
+    """
+    L = np.asarray(L, dtype=float)
+    if L.ndim == 3:
+        L = L[:, None]
+    if L.ndim != 4 or L.shape[0] != T or L.shape[2:] != (p, n) or L.shape[1] < 1:
+        raise ValueError(f"L must have shape ({T}, {p}, {n}) or ({T}, J+1, {p}, {n}), got {L.shape}")
+    if not np.all(np.isfinite(L)):
+        raise ValueError("L must be finite")
+    return L
+
+
 def _feedback_arrays(L, x_nominal, T, n, p):
     if L is None and x_nominal is None:
         return None, None
     if L is None or x_nominal is None:
-        raise ValueError("the tracking law needs both L (T, p, n) and x_nominal (T+1, n)")
-    L = np.ascontiguousarray(np.asarray(L, dtype=float))
+        raise ValueError("the tracking law needs both L (T, p, n) or (T, J+1, p, n) and x_nominal (T+1, n)")
+    L = feedback_lags(L, T, n, p)
     xn = np.ascontiguousarray(np.asarray(x_nominal, dtype=float))
-    if L.shape != (T, p, n):
-        raise ValueError(f"L must have shape ({T}, {p}, {n}), got {L.shape}")
     if xn.shape not in ((T + 1, n), (T, n)):
         raise ValueError(f"x_nominal must have shape ({T + 1}, {n}), got {xn.shape}")
     if not (np.all(np.isfinite(L)) and np.all(np.isfinite(xn))):
@@ -307,7 +323,10 @@ def simulate_dd(model, x0, u, *, L=None, x_nominal=None, memory=None, engine: st
     x0 : array_like, shape (n,)
     u : array_like, shape (T, p)
         The float64 input (taken as exact).
-    L : array_like, shape (T, p, n), optional
+    L : array_like, shape (T, p, n) or (T, J+1, p, n), optional
+        The tracking gain; with lags, the memory law
+        ``u_k = u[k] − Σ_{j=0}^{min(k,J)} L[k, j] (x[k−j] − x_nominal[k−j])``
+        (:func:`feedback_lags`).
     x_nominal : array_like, shape (T+1, n), optional
     memory : None, "full" or int
         For a DTLFON: lags kept (the original network has full memory).
@@ -344,7 +363,7 @@ def simulate_dd(model, x0, u, *, L=None, x_nominal=None, memory=None, engine: st
     with np.errstate(over="ignore", invalid="ignore"):
         if kern is not None:
             fb = Lfb is not None
-            Lk = Lfb if fb else np.zeros((0, p, n))
+            Lk = Lfb if fb else np.zeros((0, 1, p, n))
             xk = xn if fb else np.zeros((0, n))
             kern["run"](np.ascontiguousarray(loop.A), np.ascontiguousarray(loop.B), WH, WL, nl, LM, hasL,
                         u, Lk, xk, fb, XH, XL, UH, UL, _BLOCK)
@@ -369,9 +388,11 @@ def _run_numpy(A, B, WH, WL, nl, LM, hasL, U, Lfb, xn, XH, XL, UH, UL):
         xh, xl = XH[k], XL[k]
         parts = [_dd_matvec(A, xh, xl)]
         if Lfb is not None:
-            dh, dl = dd_add(xh, xl, -xn[k], np.zeros_like(xh))
-            vh, vl = _dd_matvec(Lfb[k], dh, dl)
-            uh, ul = dd_add(U[k], np.zeros_like(U[k]), -vh, -vl)
+            uh, ul = U[k].copy(), np.zeros_like(U[k])
+            for j in range(min(k, Lfb.shape[1] - 1) + 1):   # Σ_j L[k, j] (x[k−j] − x_nominal[k−j])
+                dh, dl = dd_add(XH[k - j], XL[k - j], -xn[k - j], np.zeros_like(xh))
+                vh, vl = _dd_matvec(Lfb[k, j], dh, dl)
+                uh, ul = dd_add(uh, ul, -vh, -vl)
         else:
             uh, ul = U[k].copy(), np.zeros_like(U[k])
         UH[k], UL[k] = uh, ul
@@ -415,7 +436,8 @@ def amplification(model, horizon: int, *, L=None, memory=None, probes: int = _PR
     identity when ``n <= probes``, else ``probes`` random orthonormal columns
     (seeded); so ``a(t) = ‖G_t‖₂`` exactly for small networks and a lower
     estimate of it otherwise.  With a gain ``L`` (T, p, n) the loop is the
-    closed loop of the tracking law, ``A − B L[k]`` at step ``k``.
+    closed loop of the tracking law, ``A − B L[k]`` at step ``k``; with lags
+    (T, J+1, p, n) that of the memory law, ``− B L[k, j]`` on ``x[k−j]``.
     Amplifications beyond the float64 range are ``inf``.
 
     Returns
@@ -461,8 +483,7 @@ def amplification(model, horizon: int, *, L=None, memory=None, probes: int = _PR
 
 def _probes_feedback(loop, V, L, T):
     n, p = loop.n, loop.p
-    if L.shape != (T, p, n):
-        raise ValueError(f"L must have shape ({T}, {p}, {n}), got {L.shape}")
+    L = feedback_lags(L, T, n, p)
     kern = _kernels()
     WH, _, nl, LM, hasL = _term_arrays(loop, T, "numpy" if kern is None else "numba")
     X = np.zeros((T + 1, n, V.shape[1]))
@@ -473,7 +494,9 @@ def _probes_feedback(loop, V, L, T):
                               np.ascontiguousarray(L), X)
         else:
             for k in range(T):
-                acc = loop.A @ X[k] - loop.B @ (L[k] @ X[k])
+                acc = loop.A @ X[k]
+                for j in range(min(k, L.shape[1] - 1) + 1):
+                    acc -= loop.B @ (L[k, j] @ X[k - j])
                 for r in range(WH.shape[0]):
                     lo = max(0, k - int(nl[r]) + 1)
                     c = np.einsum("jn,jnm->nm", WH[r, : k - lo + 1], X[lo : k + 1][::-1])
@@ -668,10 +691,13 @@ def _accuracy(loop, traj, a, m, L, x_nominal) -> float:
         mag += c if t.L is None else c @ np.abs(t.L).T
         n_terms += 2 * np.minimum(np.arange(1, T + 1), keep)   # lags, and the weights' own error
     if L is not None:
-        Lk = np.abs(np.asarray(L, float))
+        Lk = np.abs(feedback_lags(L, T, n, p))
         dev = xa + np.abs(np.asarray(x_nominal, float)[:T])
-        mag += np.einsum("np,kp->kn", np.abs(loop.B), np.einsum("kpn,kn->kp", Lk, dev))
-        n_terms += n
+        v = np.zeros((T, p))
+        for j in range(Lk.shape[1]):                  # Σ_j |L[k, j]| |x[k−j] − x_nominal[k−j]|
+            v[j:] += np.einsum("kpn,kn->kp", Lk[j:, j], dev[: T - j])
+        mag += v @ np.abs(loop.B).T
+        n_terms += n * Lk.shape[1]
     delta = 4.0 * ROUNDING_DD * n_terms * np.linalg.norm(mag, axis=1)
     gain = a[T - 1 :: -1][:T] * math.sqrt(n / m)       # a(T−1−k) for k = 0 … T−1
     with np.errstate(over="ignore", invalid="ignore"):

@@ -25,7 +25,11 @@ def _ld_weights(alpha, n_terms):
 
 
 def ld_simulate(alpha, A, B, x0, u, L=None, x_nominal=None):
-    """``(x, u_applied)`` in long double; ``L`` (T, p, n) or (p, n) switches the tracking law on."""
+    """``(x, u_applied)`` in long double; ``L`` (T, p, n) or (p, n) switches the tracking law on.
+
+    ``L`` of shape (T, J+1, p, n) is the memory law
+    ``u_k = u[k] − Σ_{j<=min(k,J)} L[k, j] (x[k−j] − x_nom[k−j])``.
+    """
     A, B = np.asarray(A, dtype=LD), np.asarray(B, dtype=LD)
     u = np.asarray(u, dtype=LD)
     T, n = u.shape[0], A.shape[0]
@@ -33,12 +37,19 @@ def ld_simulate(alpha, A, B, x0, u, L=None, x_nominal=None):
     x = np.zeros((T + 1, n), dtype=LD)
     x[0] = np.asarray(x0, dtype=LD)
     ua = np.empty_like(u)
+    lags = 0
     if L is not None:
         L = np.asarray(L, dtype=LD)
-        L = np.broadcast_to(L, (T,) + L.shape[-2:])
+        if L.ndim == 4:
+            lags = L.shape[1] - 1
+        else:
+            L = np.broadcast_to(L, (T,) + L.shape[-2:])[:, None]
         xn = np.asarray(x_nominal, dtype=LD)
     for k in range(T):
-        uk = u[k] if L is None else u[k] - L[k] @ (x[k] - xn[k])
+        uk = u[k]
+        if L is not None:
+            for j in range(min(k, lags) + 1):
+                uk = uk - L[k, j] @ (x[k - j] - xn[k - j])
         ua[k] = uk
         mem = np.sum(w[: k + 1][::-1] * x[: k + 1], axis=0)   # Σ_j ψ(α, j+1) x[k−j]
         x[k + 1] = A @ x[k] + B @ uk - mem

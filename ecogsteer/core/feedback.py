@@ -26,7 +26,13 @@ Candidates for ``L``, tried in this order (the first that passes the exact test 
   (``Q = q I`` on the current state, ``R = I``) of the truncated Markov realisation
   with ``m`` lags (:func:`markov_realisation`, the lags beyond ``m`` lumped into the
   last one so that the realisation keeps the exact static gain), for
-  ``m ∈ {1, 2, 4, 8, 16}`` and ``q ∈ {1, 10}``.
+  ``m ∈ {1, 2, 4, 8, 16}`` (``{1, 2}`` when an order exceeds 2) and ``q ∈ {1, 10}``.
+
+For ``α > 2`` no static gain stabilises a scalar channel (the stable set of
+``a`` in ``Δ^α x[k+1] = a x[k]`` is empty), and :func:`memory_gain` builds the
+memory law ``u_k = u[k] − Σ_{j<=J} L_j (x[k−j] − x_nominal[k−j])`` instead:
+deadbeat cancellation of the memory's first ``J`` lags when ``B`` has full row
+rank, LQR on a ``J``-lag realisation otherwise (issue 21).
 """
 
 from __future__ import annotations
@@ -148,7 +154,9 @@ def stabilising_gain(alpha, A, B, *, n_points: int = 2048) -> StabilisingGain:
         for c in (0.25, 0.5):
             cands.append((f"full-rank placement A - BL = -{c} diag(2^alpha)",
                           lambda c=c: Bp @ (A + c * np.diag(2.0 ** a))))
-    for m in (1, 2, 4, 8, 16):
+    # with an order above 2 the scalar loop has no stable static coefficient at all (issue 21), so only the
+    # cheap realisations are tried before the caller turns to the memory law (memory_gain)
+    for m in ((1, 2, 4, 8, 16) if a.max() <= 2.0 else (1, 2)):
         for q in (1.0, 10.0):
             if n * m <= 600:
                 cands.append((f"LQR state gain on the {m}-lag realisation (Q = {q:g} I, R = I)",

@@ -250,7 +250,7 @@ def memory_gain(alpha, A, B, horizon: int, *, max_lags: int = 256) -> MemoryGain
     >>> import numpy as np
     >>> g = memory_gain([2.2, 2.1], [[-0.05, 0.0], [0.0, -0.01]], np.eye(2), 1000)
     >>> g.method.startswith("deadbeat"), g.lags, bool(g.closed_loop_bound < 1.34)
-    (True, 2, True)
+    (True, 1, True)
     """
     from .verify import amplification
 

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from ecogsteer.core.design import steer
-from ecogsteer.core.feedback import memory_gain, open_loop_limit, stabilising_gain
+from ecogsteer.core.feedback import deadbeat_loop, memory_gain, open_loop_limit, stabilising_gain
 from ecogsteer.core.model import DTLFON, stability_long_memory
 from ecogsteer.core.problem import SteeringProblem
 from ecogsteer.core.verify import simulate_dd, verify
@@ -140,6 +140,22 @@ def test_alpha_above_2_plant_reaches_xd_with_the_memory_law(n, p, T, tmp_path):
     assert "L" not in arrays
     v = verify(net, pr.x0, arrays["u"], pr.xd, L=arrays["L_history"], x_nominal=arrays["x_nominal"])
     assert v.reached
+
+
+@needs_ld
+def test_alpha_above_2_plant_and_unstable_target_prestabilised_by_the_memory_gain():
+    """Both networks unstable (α > 2): the nominal pair comes from the deadbeat closed loop, not a recursion
+    through the unstable target; the law reaches x_d where the thin-QR Gramian route missed by 1.8e6."""
+    net = DTLFON([2.17, 1.99], [[-0.055, 0.0], [0.0, -0.0086]])
+    pr = SteeringProblem(net, [2.25, 2.1], [[-0.02, 0.01], [0.01, -0.03]], [94.2, -119.4], [61.3, -19.7], 2000)
+    r = steer(pr)
+    s = r.summary
+    assert s["design_algorithm"] == "prestabilised" and "memory gain" in s["design_choice"]
+    assert s["feedback_status"] == "ok"
+    assert ld_error(pr, r) <= 1e-8
+    g = memory_gain(net.alpha, net.A, net.B, 10)
+    with pytest.raises(ValueError, match="not the deadbeat memory gain"):
+        deadbeat_loop(net, 2 * g.L)
 
 
 def test_memory_law_replay_numba_matches_numpy():

@@ -43,9 +43,10 @@ import numpy as np
 from scipy import linalg
 
 from .fractional import _gl_recursion, as_orders, gl_weights
-from .model import DTLFON, StabilityReport, as_matrix, as_network, propagate, stability_long_memory
+from .model import (DTLFON, MemoryLoop, MemoryTerm, StabilityReport, as_matrix, as_network, propagate,
+                    stability_long_memory)
 
-__all__ = ["StabilisingGain", "markov_realisation", "stabilising_gain", "MemoryGain", "memory_gain",
+__all__ = ["StabilisingGain", "markov_realisation", "stabilising_gain", "MemoryGain", "memory_gain", "deadbeat_loop",
            "open_loop_limit", "tracking_input",
            "simulate_tracking", "FeedbackForm", "feedback_form",
            "FEEDBACK_GROWTH"]
@@ -299,6 +300,29 @@ def memory_gain(alpha, A, B, horizon: int, *, max_lags: int = 256) -> MemoryGain
                 return MemoryGain(L, name, None, None, amp, tuple(tried))
     return MemoryGain(None, "no memory gain found (deadbeat needs B of full row rank; no LQR candidate kept "
                       f"the closed loop's amplification below {_MEMORY_GROWTH:g})", tried=tuple(tried))
+
+
+def deadbeat_loop(network: DTLFON, L) -> MemoryLoop:
+    """The closed loop of ``N(α, A, B)`` under ``u = w − Σ_{j<=J} L_j x[k−j]`` for the deadbeat gain.
+
+    With ``B L_0 = A − D^α_1`` and ``B L_j = −D^α_{j+1}`` (:func:`memory_gain`,
+    ``B`` of full row rank) the loop is ``x[k+1] = B w[k] − Σ_{j>J} D^α_{j+1} x[k−j]``:
+    the :class:`~ecogsteer.core.model.MemoryLoop` with ``A = 0``, the full memory
+    term and a term ``−I`` truncated at ``J`` lags.  Raises ``ValueError`` when
+    ``L`` is not that gain.
+    """
+    network = as_network(network, name="network")
+    L = np.asarray(L, float)
+    J = L.shape[0] - 1
+    B, a = network.B, network.alpha
+    w = gl_weights(a, J + 2)
+    want = np.concatenate([(network.A - np.diag(w[1]))[None], -np.stack([np.diag(w[j + 1]) for j in range(1, J + 1)])
+                           if J else np.zeros((0,) + network.A.shape)])
+    got = np.matmul(B, L)
+    if not np.allclose(got, want, rtol=1e-12, atol=1e-12 * max(1.0, float(np.abs(want).max()))):
+        raise ValueError("deadbeat_loop: L is not the deadbeat memory gain of this network")
+    n = network.n
+    return MemoryLoop(np.zeros((n, n)), B, (MemoryTerm(None, a, None), MemoryTerm(-np.eye(n), a, J)))
 
 
 def tracking_input(u, L, x, x_nominal) -> np.ndarray:

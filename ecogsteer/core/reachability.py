@@ -577,8 +577,12 @@ def min_energy_prestabilised(network, x0, xd, horizon: int, L, K=None, alpha_d=N
     network : DTLFON
     x0, xd : array_like, shape (n,)
     horizon : int
-    L : array_like, shape (p, n)
-        Pre-stabilising gain.
+    L : array_like, shape (p, n) or (J+1, p, n)
+        Pre-stabilising gain; or, with full memory and ``B`` of full row rank,
+        the deadbeat memory gain of :func:`~ecogsteer.core.feedback.memory_gain`
+        (``u = w − Σ_j L_j x[k−j]``, closed loop
+        :func:`~ecogsteer.core.feedback.deadbeat_loop`), for networks that no
+        static gain stabilises (orders above 2).
     K : array_like, shape (p, n), optional
         Theorem-1 gain of the law (default 0).
     alpha_d : array_like, optional
@@ -635,15 +639,25 @@ class _Prestabilised:
         n, p = network.n, network.p
         T = self.T = int(horizon)
         self.n, self.p, self.B = n, p, network.B
-        L = self.L = np.asarray(L, float).reshape(p, n)
+        L = np.asarray(L, float)
         K = np.zeros((p, n)) if K is None else np.asarray(K, float).reshape(p, n)
-        self.loop = DTLFON(network.alpha, network.A - network.B @ L, network.B).loop()
+        if L.ndim == 3:
+            # a memory gain u = w − Σ_j L_j x[k−j] (feedback.memory_gain): its closed loop must be a MemoryLoop
+            if J is not None:
+                raise ValueError("a memory pre-stabilising gain needs the full-memory network")
+            from .feedback import deadbeat_loop
+
+            self.L = L
+            self.loop = deadbeat_loop(network, L)
+        else:
+            self.L = L = L.reshape(p, n)
+            self.loop = DTLFON(network.alpha, network.A - network.B @ L, network.B).loop()
+        lags = self.L if self.L.ndim == 3 else self.L[None]
         cols = network.B if x0 is None else np.column_stack([network.B, x0])
         X = propagate(self.loop, cols, horizon=T, memory=J)
         H = np.ascontiguousarray(X[:T, :, :p])
         self.free0 = X[:, :, p:] if x0 is not None else None        # (T+1, n, 1)
         del X
-        KL = K - L
         n_terms = T if J is None else min(T, J + 1)
         Dt = None
         if alpha_d is not None:
@@ -653,8 +667,8 @@ class _Prestabilised:
         Bp = np.linalg.pinv(network.B) if Dt is not None else None
 
         def offset(y):
-            # (K − L) y[k] + B⁺ Σ_j D̃_{j+1} y[k−j] for a sequence y (T', n, m) -> (T', p, m)
-            out = np.matmul(KL, y)
+            # K y[k] − Σ_j L_j y[k−j] + B⁺ Σ_j D̃_{j+1} y[k−j] for a sequence y (T', n, m) -> (T', p, m)
+            out = np.matmul(K, y) - lag_product(lags, y)
             if Dt is not None:
                 out += np.matmul(Bp, causal_convolve(y, Dt))
             return out
@@ -709,8 +723,16 @@ class _Prestabilised:
             w = w + dw
             x = x + propagate(self.loop, np.zeros((n, k)), np.matmul(B, dw), memory=self.J)
         u_tilde = w + self.offset(x[:T])
-        u = w - np.matmul(self.L, x[:T])
+        u = w - lag_product(self.L if self.L.ndim == 3 else self.L[None], x[:T])
         return w, x, u_tilde, u, it, optimality
+
+
+def lag_product(L, y):
+    """``Σ_{j=0}^{min(k,J)} L_j y[k−j]`` for lags ``L`` (J+1, p, n) and a sequence ``y`` (T', n, m) -> (T', p, m)."""
+    out = np.matmul(L[0], y)
+    for j in range(1, min(L.shape[0], y.shape[0])):
+        out[j:] += np.matmul(L[j], y[:-j])
+    return out
 
 
 def _pcg(Mop, c, w0, project, prec, tol, maxiter):
@@ -795,7 +817,9 @@ def min_energy_steering(network, design_loop: MemoryLoop, x0, xd, horizon: int, 
     :func:`min_energy_prestabilised` (trajectory and ``u`` through stable maps
     only) with a
     gain from :func:`~ecogsteer.core.feedback.stabilising_gain` (``L = 0`` when the
-    network is stable).  When no stabilising gain is found, the thin-QR
+    network is stable), or, when none exists and ``B`` has full row rank, with
+    the deadbeat memory gain of :func:`~ecogsteer.core.feedback.memory_gain`.
+    When no stabilising gain is found, the thin-QR
     Gramian route is the fallback and the rank is decided by
     :func:`reachability_rank` on the growth-deflated blocks.
 
@@ -843,6 +867,15 @@ def min_energy_steering(network, design_loop: MemoryLoop, x0, xd, horizon: int, 
     if gain.found:
         me = min_energy_prestabilised(network, x0, xd, horizon, gain.L, K=K, alpha_d=alpha_d, memory=memory)
         return replace(me, gain=gain, choice=f"{why}: pre-stabilised design (gain: {gain.method})")
+    if memory is None and network.p and np.linalg.matrix_rank(network.B) == network.n:
+        # no static gain (an order above 2): pre-stabilise with the deadbeat memory gain
+        from .feedback import memory_gain
+
+        mg = memory_gain(network.alpha, network.A, network.B, horizon)
+        if mg.found and mg.method.startswith("deadbeat"):
+            me = min_energy_prestabilised(network, x0, xd, horizon, mg.L, K=K, alpha_d=alpha_d)
+            return replace(me, gain=gain, choice=f"{why}; no static stabilising gain: pre-stabilised design "
+                                                 f"with the memory gain ({mg.method})")
     if H is None:
         raise DivergenceError("the design loop leaves the float64 range over the horizon and no "
                               "stabilising gain of the original network was found")

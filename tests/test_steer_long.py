@@ -175,18 +175,26 @@ def test_memory_law_replay_numba_matches_numpy():
 # --------------------------------------------------------------------------- 5. consistent numbers
 
 
-def test_open_loop_limit_overflow_is_reported_as_such_without_warnings():
+def test_open_loop_limit_overflow_is_reported_as_such_without_warnings(tmp_path):
     assert open_loop_limit([1.0, np.inf]) == np.inf and open_loop_limit([2.0 ** 53]) == 1.0
-    pr = random_pair(2, 2, 4000, plant_unstable=True, seed=1)
+    net = DTLFON([2.28, 2.2], [[0.2, 0.0], [0.05, 0.1]])                 # amplifies beyond 1e308 by T = 4000
+    pr = SteeringProblem(net, [1.5, 1.5], [[-0.3, 0.0], [0.0, -0.3]], [94.2, -119.4], [61.3, -19.7], 4000)
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
         r = steer(pr)
     s = r.summary
     fd = s["feedback_design"]
-    assert fd["open_loop_limit_relative"] == s["open_loop_limit_relative"]
-    if s["amplification_original"]["growth_overflows"]:
-        assert s["open_loop_limit_overflows"] and fd["amplification_overflows"]
-    assert s["feedback_status"] == "ok"
+    assert s["amplification_original"]["growth_overflows"] and s["amplification_original"]["growth"] is None
+    assert s["open_loop_limit_overflows"] and fd["amplification_overflows"]
+    assert s["open_loop_limit_relative"] is None and fd["open_loop_limit_relative"] is None
+    # the open-loop replay leaves the float64 range; the law is verified and its trajectory is written
+    assert s["status"] == "inaccurate" and s["feedback_status"] == "ok" and s["x_source"].startswith("feedback")
+    assert "out of the float64 range" in s["message"]
+    if EXTENDED:
+        assert ld_error(pr, r) <= 1e-8                               # independent replay of the law
+    write_steering(tmp_path, r)
+    arrays, _ = read_steering(tmp_path)
+    assert np.all(np.isfinite(arrays["x"])) and np.linalg.norm(arrays["x"][-1] - pr.xd) <= 1e-8 * 153
 
 
 # --------------------------------------------------------------------------- the shared NeuroVista seizure

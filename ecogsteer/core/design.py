@@ -357,12 +357,21 @@ def summarise(problem, feas, K, design_loop, u, u_tilde, *, me, qp=None, feedbac
     messages = list(messages)
     amp_orig = amplification(net, T) if amp is None else amp
     ver = verify(net, problem.x0, u, problem.xd, tolerance=tol, amp=amp_orig)
-    if "diverged_at_step" in ver.details:
+    ver_fb = None
+    if feedback is not None:
+        ver_fb = verify(net, problem.x0, u, problem.xd, L=feedback[0], x_nominal=feedback[1], tolerance=tol)
+    diverged = "diverged_at_step" in ver.details
+    if diverged and not (ver_fb is not None and ver_fb.reached):
         raise DivergenceError(
             f"under the designed input the original network leaves the float64 range at step "
             f"{ver.details['diverged_at_step']} of {T} (double-double replay; it amplifies by "
             f"{float(np.max(amp_orig[0])):.3g} over the horizon): shorten the horizon or use a feedback design")
-    x = ver.x
+    # the open-loop trajectory; where it leaves the float64 range, the verified one under the feedback law
+    x = ver_fb.x if diverged else ver.x
+    if diverged:
+        messages.append(f"Applied open loop, u drives the original network out of the float64 range at step "
+                        f"{ver.details['diverged_at_step']} of {T} (double-double replay): x in steering.npz is "
+                        "the verified trajectory under the feedback law.")
     finite_x = np.where(np.isfinite(x), x, 0.0)
     final_error = ver.final_error
     rel = ver.relative_error
@@ -440,8 +449,7 @@ def summarise(problem, feas, K, design_loop, u, u_tilde, *, me, qp=None, feedbac
         messages.append(_amplification_message(orig, targ, floor, longest, tol, T, sec, me))
 
     if feedback is not None:
-        L_fb, x_nom = feedback
-        ver_fb = verify(net, problem.x0, u, problem.xd, L=L_fb, x_nominal=x_nom, tolerance=tol)
+        L_fb = feedback[0]
         fb_status = {"reached": "ok", "missed": "inaccurate", "inconclusive": "unverified"}[ver_fb.verdict]
         law = ("Feedback form u_k = u[k] - L[k](x[k] - x_nominal[k])" if np.ndim(L_fb) == 3 else
                f"Memory feedback law u_k = u[k] - sum_{{j<={L_fb.shape[1] - 1}}} L_history[k, j]"
@@ -478,6 +486,7 @@ def summarise(problem, feas, K, design_loop, u, u_tilde, *, me, qp=None, feedbac
         "final_error_bound_raised": bound_raised,
         "tolerance": tol,
         "verified": bool(ver.reached and not violated),
+        "x_source": "feedback law (the open-loop u leaves the float64 range)" if diverged else "open loop",
         "verification": ver.as_dict(),
         "design_residual": float(me.residual),
         "design_residual_verified": design_residual_verified,

@@ -656,9 +656,10 @@ def verify(model, x0, u, xd, *, L=None, x_nominal=None, tolerance: float = 1e-8,
         k = int(np.argmax(~np.all(np.isfinite(traj.x_hi), axis=1)))
         details["diverged_at_step"] = k
     else:
-        dh, dl = two_sum(traj.x_hi[-1], -xd)
-        err = float(np.linalg.norm(dh + (dl + traj.x_lo[-1])))
-        acc = _accuracy(loop, traj, a, m, L, x_nominal)
+        with np.errstate(over="ignore", invalid="ignore"):   # a state near the float64 limit: err = inf, missed
+            dh, dl = two_sum(traj.x_hi[-1], -xd)
+            err = float(np.linalg.norm(dh + (dl + traj.x_lo[-1])))
+            acc = _accuracy(loop, traj, a, m, L, x_nominal)
         thr = tolerance * scale
         if err + acc <= thr:
             verdict = "reached"

@@ -195,7 +195,7 @@ class MinEnergyResult:
     margin: float | None = None      # σ_min/σ_max of C_T (scale-aware, see reachability_rank)
     x: np.ndarray | None = None      # (T+1, n) design trajectory, computed through stable maps
     u: np.ndarray | None = None      # (T, p) applied input of the original network (prestabilised)
-    L: np.ndarray | None = None      # (p, n) pre-stabilising gain (prestabilised)
+    L: np.ndarray | None = None      # (p, n) pre-stabilising gain, or (J+1, p, n) memory gain (prestabilised)
     iterations: int = 0              # PCG iterations (prestabilised)
     optimality: float | None = None  # relative projected gradient of the energy at the solution
     choice: str = ""                 # why this algorithm (min_energy_steering's cheap test)
@@ -668,7 +668,7 @@ class _Prestabilised:
 
         def offset(y):
             # K y[k] − Σ_j L_j y[k−j] + B⁺ Σ_j D̃_{j+1} y[k−j] for a sequence y (T', n, m) -> (T', p, m)
-            out = np.matmul(K, y) - lag_product(lags, y)
+            out = np.matmul(K, y) - _lag_product(lags, y)
             if Dt is not None:
                 out += np.matmul(Bp, causal_convolve(y, Dt))
             return out
@@ -723,11 +723,11 @@ class _Prestabilised:
             w = w + dw
             x = x + propagate(self.loop, np.zeros((n, k)), np.matmul(B, dw), memory=self.J)
         u_tilde = w + self.offset(x[:T])
-        u = w - lag_product(self.L if self.L.ndim == 3 else self.L[None], x[:T])
+        u = w - _lag_product(self.L if self.L.ndim == 3 else self.L[None], x[:T])
         return w, x, u_tilde, u, it, optimality
 
 
-def lag_product(L, y):
+def _lag_product(L, y):
     """``Σ_{j=0}^{min(k,J)} L_j y[k−j]`` for lags ``L`` (J+1, p, n) and a sequence ``y`` (T', n, m) -> (T', p, m)."""
     out = np.matmul(L[0], y)
     for j in range(1, min(L.shape[0], y.shape[0])):
@@ -772,6 +772,7 @@ def _pcg(Mop, c, w0, project, prec, tol, maxiter):
     pg = np.sqrt(np.sum(project(grad) ** 2, axis=(0, 1)))
     gn = np.sqrt(np.sum(grad ** 2, axis=(0, 1)))
     return w, it, float(np.max(pg / np.maximum(np.maximum(g0, gn), 1e-300)))
+
 
 #: The Gramian route forms ``x`` and ``u`` by a float64 recursion through the design loop: it is kept
 #: only when that loop's amplification times ``2⁻⁵³`` stays below this fraction of the tolerance.

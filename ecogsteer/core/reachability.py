@@ -26,7 +26,7 @@ pre-stabilised loop, which has the same reachable set), and
 :func:`min_energy_prestabilised` computes the same minimum-energy input through
 stable maps only (``u = w − L x`` with ``N(α, A − BL)`` stable, projected PCG);
 :func:`min_energy_steering` chooses between the two by a cheap test
-(``κ(W_T) <= 1e8``).
+(``κ(W_T) <= 1e8``, and the design loop's amplification times ``2⁻⁵³`` well below the tolerance).
 """
 
 from __future__ import annotations
@@ -55,6 +55,7 @@ __all__ = [
     "reachability_rank",
     "min_energy_prestabilised",
     "min_energy_steering",
+    "recursion_floor",
 ]
 
 
@@ -194,7 +195,7 @@ class MinEnergyResult:
     margin: float | None = None      # σ_min/σ_max of C_T (scale-aware, see reachability_rank)
     x: np.ndarray | None = None      # (T+1, n) design trajectory, computed through stable maps
     u: np.ndarray | None = None      # (T, p) applied input of the original network (prestabilised)
-    L: np.ndarray | None = None      # (p, n) pre-stabilising gain (prestabilised)
+    L: np.ndarray | None = None      # (p, n) pre-stabilising gain, or (J+1, p, n) memory gain (prestabilised)
     iterations: int = 0              # PCG iterations (prestabilised)
     optimality: float | None = None  # relative projected gradient of the energy at the solution
     choice: str = ""                 # why this algorithm (min_energy_steering's cheap test)
@@ -576,8 +577,12 @@ def min_energy_prestabilised(network, x0, xd, horizon: int, L, K=None, alpha_d=N
     network : DTLFON
     x0, xd : array_like, shape (n,)
     horizon : int
-    L : array_like, shape (p, n)
-        Pre-stabilising gain.
+    L : array_like, shape (p, n) or (J+1, p, n)
+        Pre-stabilising gain; or, with full memory and ``B`` of full row rank,
+        the deadbeat memory gain of :func:`~ecogsteer.core.feedback.memory_gain`
+        (``u = w − Σ_j L_j x[k−j]``, closed loop
+        :func:`~ecogsteer.core.feedback.deadbeat_loop`), for networks that no
+        static gain stabilises (orders above 2).
     K : array_like, shape (p, n), optional
         Theorem-1 gain of the law (default 0).
     alpha_d : array_like, optional
@@ -634,15 +639,25 @@ class _Prestabilised:
         n, p = network.n, network.p
         T = self.T = int(horizon)
         self.n, self.p, self.B = n, p, network.B
-        L = self.L = np.asarray(L, float).reshape(p, n)
+        L = np.asarray(L, float)
         K = np.zeros((p, n)) if K is None else np.asarray(K, float).reshape(p, n)
-        self.loop = DTLFON(network.alpha, network.A - network.B @ L, network.B).loop()
+        if L.ndim == 3:
+            # a memory gain u = w − Σ_j L_j x[k−j] (feedback.memory_gain): its closed loop must be a MemoryLoop
+            if J is not None:
+                raise ValueError("a memory pre-stabilising gain needs the full-memory network")
+            from .feedback import deadbeat_loop
+
+            self.L = L
+            self.loop = deadbeat_loop(network, L)
+        else:
+            self.L = L = L.reshape(p, n)
+            self.loop = DTLFON(network.alpha, network.A - network.B @ L, network.B).loop()
+        lags = self.L if self.L.ndim == 3 else self.L[None]
         cols = network.B if x0 is None else np.column_stack([network.B, x0])
         X = propagate(self.loop, cols, horizon=T, memory=J)
         H = np.ascontiguousarray(X[:T, :, :p])
         self.free0 = X[:, :, p:] if x0 is not None else None        # (T+1, n, 1)
         del X
-        KL = K - L
         n_terms = T if J is None else min(T, J + 1)
         Dt = None
         if alpha_d is not None:
@@ -652,8 +667,8 @@ class _Prestabilised:
         Bp = np.linalg.pinv(network.B) if Dt is not None else None
 
         def offset(y):
-            # (K − L) y[k] + B⁺ Σ_j D̃_{j+1} y[k−j] for a sequence y (T', n, m) -> (T', p, m)
-            out = np.matmul(KL, y)
+            # K y[k] − Σ_j L_j y[k−j] + B⁺ Σ_j D̃_{j+1} y[k−j] for a sequence y (T', n, m) -> (T', p, m)
+            out = np.matmul(K, y) - _lag_product(lags, y)
             if Dt is not None:
                 out += np.matmul(Bp, causal_convolve(y, Dt))
             return out
@@ -708,8 +723,16 @@ class _Prestabilised:
             w = w + dw
             x = x + propagate(self.loop, np.zeros((n, k)), np.matmul(B, dw), memory=self.J)
         u_tilde = w + self.offset(x[:T])
-        u = w - np.matmul(self.L, x[:T])
+        u = w - _lag_product(self.L if self.L.ndim == 3 else self.L[None], x[:T])
         return w, x, u_tilde, u, it, optimality
+
+
+def _lag_product(L, y):
+    """``Σ_{j=0}^{min(k,J)} L_j y[k−j]`` for lags ``L`` (J+1, p, n) and a sequence ``y`` (T', n, m) -> (T', p, m)."""
+    out = np.matmul(L[0], y)
+    for j in range(1, min(L.shape[0], y.shape[0])):
+        out[j:] += np.matmul(L[j], y[:-j])
+    return out
 
 
 def _pcg(Mop, c, w0, project, prec, tol, maxiter):
@@ -750,10 +773,31 @@ def _pcg(Mop, c, w0, project, prec, tol, maxiter):
     gn = np.sqrt(np.sum(grad ** 2, axis=(0, 1)))
     return w, it, float(np.max(pg / np.maximum(np.maximum(g0, gn), 1e-300)))
 
+
+#: The Gramian route forms ``x`` and ``u`` by a float64 recursion through the design loop: it is kept
+#: only when that loop's amplification times ``2⁻⁵³`` stays below this fraction of the tolerance.
+_RECURSION_MARGIN = 1e-2
+
+
+def recursion_floor(design_loop: MemoryLoop, horizon: int) -> tuple[float, float]:
+    """``(a, 2⁻⁵³ a)``: the design loop's amplification over the horizon and the rounding floor of a recursion.
+
+    A float64 forward recursion through a loop carries the rounding of each
+    step to ``x[T]`` multiplied by the loop's transition matrices, so its
+    relative accuracy is no better than ``2⁻⁵³ · max_t a(t)``, ``a`` the
+    amplification of :func:`ecogsteer.core.verify.amplification` (``inf`` when
+    it leaves the float64 range).
+    """
+    from .verify import amplification
+
+    a = float(np.max(amplification(as_loop(design_loop, name="design_loop"), horizon)[0]))
+    return a, 2.0 ** -53 * a
+
+
 @one_blas_thread
 def min_energy_steering(network, design_loop: MemoryLoop, x0, xd, horizon: int, K=None, alpha_d=None,
                         memory=None, H: np.ndarray | None = None, free: np.ndarray | None = None,
-                        method: str = "auto") -> MinEnergyResult:
+                        method: str = "auto", tolerance: float = 1e-8) -> MinEnergyResult:
     """The minimum-energy input of a steering problem, by the algorithm a cheap test chooses.
 
     ``design_loop`` is the loop the input ``ũ`` is designed on (the achieved
@@ -761,14 +805,22 @@ def min_energy_steering(network, design_loop: MemoryLoop, x0, xd, horizon: int, 
     orders ``alpha_d``, truncated at ``memory``; see
     :func:`~ecogsteer.core.steering.achieved_loop`).
 
-    The test (``method = "auto"``): the blocks ``G_k B`` of the design loop are
-    computed anyway (one propagation); when the Cholesky factor of ``W_T``
-    exists with ``κ(W_T) <= 1e8`` the Gramian design is used as before (fast,
-    and accurate to ``O(ε κ(W_T))`` before refinement).  Otherwise — the design
-    loop grows, ``W_T`` is too ill conditioned, or the blocks leave the float64
-    range — the design is computed by :func:`min_energy_prestabilised` with a
+    The test (``method = "auto"``) asks what limits the accuracy.  The Gramian
+    route forms the trajectory and ``u = ũ − K x − …`` by a float64 recursion
+    through the design loop (the target network with full memory), whose
+    rounding grows with that loop's amplification ``a_d`` over the horizon
+    (:func:`recursion_floor`); so it is used only when ``2⁻⁵³ a_d <=
+    10⁻² · tolerance`` *and* the Cholesky factor of ``W_T`` exists with
+    ``κ(W_T) <= 1e8`` (fast, and accurate to ``O(ε κ(W_T))`` before
+    refinement).  Otherwise — the design loop amplifies the recursion's
+    rounding beyond the tolerance, ``W_T`` is too ill conditioned, or the
+    blocks leave the float64 range — the design is computed by
+    :func:`min_energy_prestabilised` (trajectory and ``u`` through stable maps
+    only) with a
     gain from :func:`~ecogsteer.core.feedback.stabilising_gain` (``L = 0`` when the
-    network is stable).  When no stabilising gain is found, the thin-QR
+    network is stable), or, when none exists and ``B`` has full row rank, with
+    the deadbeat memory gain of :func:`~ecogsteer.core.feedback.memory_gain`.
+    When no stabilising gain is found, the thin-QR
     Gramian route is the fallback and the rank is decided by
     :func:`reachability_rank` on the growth-deflated blocks.
 
@@ -795,16 +847,36 @@ def min_energy_steering(network, design_loop: MemoryLoop, x0, xd, horizon: int, 
             why = "the design loop's blocks G_k B leave the float64 range"
         if H is not None:
             factor = _well_conditioned_factor(H)
-            if factor is not None:
+            amp_d, floor_d = (None, 0.0) if (factor is None or method == "gramian") else recursion_floor(
+                design_loop, horizon)
+            if factor is not None and floor_d <= _RECURSION_MARGIN * tolerance:
                 return replace(_gramian_design(H, free, xd, factor),
-                               choice=f"kappa(W_T) = {factor[2]:.3g} <= {_CHOL_MAX_COND:.0e}: Gramian (Cholesky)")
-            why = "W_T has no Cholesky factor with kappa(W_T) <= 1e8"
+                               choice=f"kappa(W_T) = {factor[2]:.3g} <= {_CHOL_MAX_COND:.0e}"
+                               + ("" if amp_d is None else
+                                  f" and the design loop amplifies by {amp_d:.3g} (recursion floor "
+                                  f"{floor_d:.2g} <= {_RECURSION_MARGIN:g} x tolerance)") + ": Gramian (Cholesky)")
+            if factor is not None and method != "gramian":
+                amp_txt = "beyond 1e308" if not np.isfinite(amp_d) else f"{amp_d:.3g}"
+                why = (f"kappa(W_T) = {factor[2]:.3g} is small, but the design loop amplifies by {amp_txt} over "
+                       f"the horizon, so a float64 recursion through it is accurate only to about {floor_d:.2g} "
+                       f"(> {_RECURSION_MARGIN:g} x tolerance {tolerance:g})")
+            else:
+                why = "W_T has no Cholesky factor with kappa(W_T) <= 1e8"
             if method == "gramian":
                 return replace(_gramian_design(H, free, xd, None), choice="forced (method='gramian'): thin QR")
     gain = stabilising_gain(network.alpha, network.A, network.B)
     if gain.found:
         me = min_energy_prestabilised(network, x0, xd, horizon, gain.L, K=K, alpha_d=alpha_d, memory=memory)
         return replace(me, gain=gain, choice=f"{why}: pre-stabilised design (gain: {gain.method})")
+    if memory is None and network.p and np.linalg.matrix_rank(network.B) == network.n:
+        # no static gain (an order above 2): pre-stabilise with the deadbeat memory gain
+        from .feedback import memory_gain
+
+        mg = memory_gain(network.alpha, network.A, network.B, horizon)
+        if mg.found and mg.method.startswith("deadbeat"):
+            me = min_energy_prestabilised(network, x0, xd, horizon, mg.L, K=K, alpha_d=alpha_d)
+            return replace(me, gain=gain, choice=f"{why}; no static stabilising gain: pre-stabilised design "
+                                                 f"with the memory gain ({mg.method})")
     if H is None:
         raise DivergenceError("the design loop leaves the float64 range over the horizon and no "
                               "stabilising gain of the original network was found")

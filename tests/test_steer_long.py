@@ -140,6 +140,12 @@ def test_alpha_above_2_plant_reaches_xd_with_the_memory_law(n, p, T, tmp_path):
     assert "L" not in arrays
     v = verify(net, pr.x0, arrays["u"], pr.xd, L=arrays["L_history"], x_nominal=arrays["x_nominal"])
     assert v.reached
+    # what the summary and the report call the law: the memory law, not the static one
+    assert s["feedback"]["input"].startswith(f"memory law u[k] - sum_{{j<={J}}} L_history[k, j]")
+    from ecogsteer.viz.report import _verification_rows
+
+    row = dict(_verification_rows(s, {"alpha": net.alpha, "A": net.A, "alpha_d": pr.alpha_d, "A_d": pr.A_d}))
+    assert "L_history[k, j]" in row["feedback law"] and "L_history and x_nominal in steering.npz" in row["feedback law"]
 
 
 @needs_ld

@@ -577,7 +577,9 @@ class Verification:
             return v if math.isfinite(v) else None
         return {
             "method": self.method,
-            "input": "tracking law u[k] - L[k](x[k] - x_nominal[k])" if self.feedback else "open loop u[k]",
+            "input": (("memory law u[k] - sum_{j<=%d} L_history[k, j](x[k-j] - x_nominal[k-j])" % self.details["lags"]
+                       if self.details.get("lags") else "tracking law u[k] - L[k](x[k] - x_nominal[k])")
+                      if self.feedback else "open loop u[k]"),
             "final_error": f(self.final_error),
             "final_error_relative": f(self.relative_error),
             "scale": f(self.scale),
@@ -651,6 +653,8 @@ def verify(model, x0, u, xd, *, L=None, x_nominal=None, tolerance: float = 1e-8,
         if a.shape != (T + 1,):
             raise ValueError(f"amp must hold {T + 1} amplifications, got shape {a.shape}")
     details = {}
+    if feedback and np.ndim(L) == 4 and np.shape(L)[1] > 1:
+        details["lags"] = int(np.shape(L)[1] - 1)  # the memory law (its J)
     if traj.diverged:
         err, acc, verdict = math.inf, math.inf, "missed"
         k = int(np.argmax(~np.all(np.isfinite(traj.x_hi), axis=1)))

@@ -767,17 +767,28 @@ def _verification_rows(summary: Mapping, arr: Mapping, sfreq=None) -> list:
     rows.append(("stability margin (exact long-memory test)", "; ".join(margins)))
     fb = summary.get("feedback")
     if fb:
-        law = "u_k = u[k] − L[k] (x[k] − x_nominal[k])"
+        memory = (summary.get("feedback_design") or {}).get("law") == "memory"
+        J = ((summary.get("feedback_design") or {}).get("memory_gain") or {}).get("lags")
+        law = (f"u_k = u[k] − Σ_(j ≤ {J}) L_history[k, j] (x[k−j] − x_nominal[k−j]), a law on the memory (no "
+               "static gain stabilises this network)" if memory else "u_k = u[k] − L[k] (x[k] − x_nominal[k])")
+        arrays = "L_history and x_nominal" if memory else "L and x_nominal"
         rows.append(("feedback law", f"{law}: status {fb.get('status')}, verified final error "
                                      f"{_fmt(fb.get('final_error_relative'))} relative, closed-loop amplification "
-                                     f"{_fmt(fb.get('amplification'))} (L and x_nominal in steering.npz)"
+                                     f"{_fmt(fb.get('amplification'))} ({arrays} in steering.npz)"
                                      + _gain_text(summary)))
     return rows
 
 
 def _gain_text(summary: Mapping) -> str:
     # how the tracking gain was chosen (docs/steering-design.md)
-    gain = (summary.get("feedback_design") or {}).get("gain") or {}
+    design = summary.get("feedback_design") or {}
+    mem = design.get("memory_gain") or {}
+    if design.get("law") == "memory" and mem.get("found"):
+        bound = mem.get("closed_loop_bound")
+        return (f"; gain: {mem.get('method')}, ‖L_0‖₂ = {_fmt(mem.get('L_norm'))}"
+                + (f", error amplification at most {_fmt(bound)} (small-gain bound)" if bound is not None else
+                   f", measured closed-loop amplification {_fmt(mem.get('closed_loop_amplification'))}"))
+    gain = design.get("gain") or {}
     if not gain.get("found"):
         return ""
     return f"; gain: {gain.get('method')}, ‖L‖₂ = {_fmt(gain.get('L_norm'))}, error dynamics stable by the exact test"

@@ -375,6 +375,9 @@ def _add_run_arguments(parser) -> None:
     parser.add_argument("--no-report", action="store_true", help="skip the HTML report")
     parser.add_argument("--no-cache", action="store_true", help="recompute every window")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.add_argument("--fail-fast", action="store_true",
+                        help="stop at the first recording that cannot be analysed (default: a cohort goes on, "
+                             "lists the failed recordings in run.json and the report, and exits with status 3)")
     parser.add_argument("--layout", choices=("flat", "bids"), default=None,
                         help="flat: every output in DIR (default); bids: DIR is a BIDS root, results go to "
                              "DIR/derivatives/ecogsteer/sub-*/[ses-*/]ieeg/..._desc-dtlfon_*")
@@ -528,7 +531,8 @@ def cli_spelling(message: str, parser) -> str:
 
 
 def main(argv=None) -> int:
-    """Run the command line; returns the exit status (0 ok, 2 invalid input, 1 internal error, 130/143 stopped)."""
+    """Run the command line; returns the exit status: 0 ok, 2 invalid input, 1 internal error, 3 ``run``
+    completed but some recordings of the cohort failed (listed in ``run.json``), 130/143 stopped."""
     from .safety import terminal_line
 
     parser = build_parser()

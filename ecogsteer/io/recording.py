@@ -129,6 +129,11 @@ class Recording:
         SOZ column or ``status_description``, or the user (``soz=``).
     soz_source : str or None
         ``"rda:sozNames"``, ``"channels.tsv"``, ``"user"`` or None.
+    warnings : tuple of str
+        What the reader accepted with a warning and every result of this
+        recording should carry, e.g. ``"truncated: the header promises 120
+        records (120 s), the file holds 39 complete records (39 s); only those
+        are read"`` (without the file name).
 
     Examples
     --------
@@ -154,6 +159,7 @@ class Recording:
     sidecars: tuple = ()
     soz_channels: tuple = ()
     soz_source: str | None = None
+    warnings: tuple = ()
     n_samples: int = field(init=False)
     duration: float = field(init=False)
     _picks: tuple = field(init=False, repr=False)
@@ -184,6 +190,7 @@ class Recording:
         if unknown:
             raise RecordingError(f"{name}: seizure-onset-zone channels {unknown} are not in the recording")
         object.__setattr__(self, "soz_channels", soz)
+        object.__setattr__(self, "warnings", tuple(str(w) for w in self.warnings))
         object.__setattr__(self, "n_samples", int(raw.n_times))
         object.__setattr__(self, "duration", float(raw.n_times / self.sfreq))
         # integer picks: a channel may be named like an MNE channel type
@@ -390,6 +397,7 @@ class Recording:
             "soz_channels": list(self.soz_channels),
             "soz_source": self.soz_source,
             "excluded_channels": self.excluded_channels(),
+            "warnings": list(self.warnings),
         }
 
 
@@ -824,7 +832,7 @@ def _edf_fields(path, block: bytes, count: int, width: int, what: str, fmt: str,
     return vals
 
 
-def _check_edf(path: Path, ext: str) -> None:
+def _check_edf(path: Path, ext: str) -> list[str]:
     """Check an EDF/BDF header against itself and the file size, before MNE reads it.
 
     Refused (impossible headers): fewer than one signal, a header length that
@@ -832,7 +840,8 @@ def _check_edf(path: Path, ext: str) -> None:
     samples per record < 1, digital minimum >= maximum, no complete data
     record.  Warned (one line each): a file shorter than its header's record
     count (truncated: only the complete records are read, as MNE does), one
-    with bytes beyond it, and an unknown record count (-1).
+    with bytes beyond it, and an unknown record count (-1).  Returns the
+    truncation warning (without the file name) for :attr:`Recording.warnings`.
     """
     fmt = "BDF" if ext == ".bdf" else "EDF"
     bps = 3 if ext == ".bdf" else 2
@@ -874,12 +883,14 @@ def _check_edf(path: Path, ext: str) -> None:
         raise _err(path, f"holds no complete data record ({size} bytes; one record is {record} bytes after a "
                    f"{header_bytes}-byte header): truncated")
     if n_records > complete:
-        logger.warning("%s: truncated: the header promises %d records (%g s), the file holds %d complete records "
-                       "(%g s); only those are read", path.name, n_records, n_records * duration, complete,
-                       complete * duration)
-    elif n_records != -1 and size > header_bytes + n_records * record:
+        note = (f"truncated: the header promises {n_records} records ({n_records * duration:g} s), the file holds "
+                f"{complete} complete records ({complete * duration:g} s); only those are read")
+        logger.warning("%s: %s", path.name, note)
+        return [note]
+    if n_records != -1 and size > header_bytes + n_records * record:
         logger.warning("%s: %d bytes beyond the header's %d records are ignored", path.name,
                        size - header_bytes - n_records * record, n_records)
+    return []
 
 
 _BV_BYTES = {"INT_16": 2, "UINT_16": 2, "INT_32": 4, "IEEE_FLOAT_32": 4}
@@ -987,8 +998,10 @@ def _sidecar(path: Path, suffix: str) -> Path | None:
 
 def _load(path: Path, *, sfreq, scale, preload, allow_external=False, onset_description=None,
           offset_description=None):
-    """Read ``path``; return (raw, format, file bads, onset, offset, onset source, sidecars)."""
+    """Read ``path``; return (raw, format, file bads, onset, offset, onset source, sidecars, path,
+    (onset-zone channels, their source), the reader's warnings)."""
     ext = _extension(path)
+    notes: list[str] = []
     if path.is_dir():
         if not (path / "dataset_description.json").is_file():
             raise _err(path, "is a folder but not a BIDS root (no dataset_description.json)")
@@ -996,7 +1009,7 @@ def _load(path: Path, *, sfreq, scale, preload, allow_external=False, onset_desc
         ext = _extension(path)
         check_input_file(path, "recording", RecordingError)
     if ext in (".edf", ".bdf"):
-        _check_edf(path, ext)
+        notes += _check_edf(path, ext)
     elif ext == ".vhdr":
         _check_vhdr(path, allow_external)
     if ext not in SUPPORTED_EXTENSIONS:
@@ -1045,7 +1058,7 @@ def _load(path: Path, *, sfreq, scale, preload, allow_external=False, onset_desc
     if source is None:
         onset, offset = _marks_from_annotations(raw, onset_description, offset_description)
         source = "annotation" if onset is not None or offset is not None else None
-    return raw, fmt, bads, onset, offset, source, tuple(sidecars), path, (tuple(soz), soz_source)
+    return raw, fmt, bads, onset, offset, source, tuple(sidecars), path, (tuple(soz), soz_source), tuple(notes)
 
 
 def _close_matches(name, names) -> str:
@@ -1102,11 +1115,17 @@ def _select_channels(path, raw, bads, channels, channel_types, n_channels, types
     return pool
 
 
-def _check_mark(path, value, name, duration):
+def _check_mark(path, value, name, duration, notes=()):
+    """A seizure mark given by the user, inside the recording; one outside a truncated file blames the
+    truncation (``notes``: the reader's warnings)."""
     if value is None:
         return None
     v = float(value)
     if not np.isfinite(v) or not 0 <= v <= duration:
+        cut = next((n for n in notes if n.startswith("truncated")), None)
+        if cut is not None and np.isfinite(v) and v > duration:
+            raise _err(path, f"the file is truncated ({cut.split(': ', 1)[-1]}), so {name}={value!r} s lies "
+                       f"beyond its end ({duration:g} s)")
         raise _err(path, f"{name}={value!r} s is outside the recording (0 … {duration:g} s)")
     return v
 
@@ -1196,7 +1215,7 @@ def read_recording(
     if not path.exists():
         raise RecordingError(f"recording not found: {path}")
     check_input_file(path, "recording", RecordingError, allow_dir=True)  # a FIFO or device: refused, not opened
-    raw, fmt, bads, f_on, f_off, source, sidecars, path, (soz_file, soz_source) = _load(
+    raw, fmt, bads, f_on, f_off, source, sidecars, path, (soz_file, soz_source), notes = _load(
         path, sfreq=sfreq, scale=scale, preload=preload, allow_external=allow_external,
         onset_description=onset_description, offset_description=offset_description)
     if not keep_identifiers:
@@ -1208,8 +1227,8 @@ def read_recording(
         f_on, f_off = inside
         source = source if f_on is not None or f_off is not None else None
     if onset is not None or offset is not None:  # the user's marks replace the file's
-        f_on = _check_mark(path, onset, "onset", duration)
-        f_off = _check_mark(path, offset, "offset", duration)
+        f_on = _check_mark(path, onset, "onset", duration, notes)
+        f_off = _check_mark(path, offset, "offset", duration, notes)
         source = "user"
     if f_on is not None and f_off is not None and f_off <= f_on:
         raise _err(path, f"seizure offset {f_off:g} s is not after the onset {f_on:g} s")
@@ -1224,7 +1243,7 @@ def read_recording(
         if c in bads:
             logger.warning("%s: seizure-onset-zone channel %s is excluded: %s", path.name, c, bads[c])
     rec = Recording(raw, str(path), fmt, raw.info["sfreq"], tuple(chans), bads, f_on, f_off, source,
-                    sidecars=sidecars, soz_channels=soz_file, soz_source=soz_source)
+                    sidecars=sidecars, soz_channels=soz_file, soz_source=soz_source, warnings=notes)
     if detect_bads:
         from ..preprocessing.preprocess import Preprocessing
 

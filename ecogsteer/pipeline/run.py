@@ -29,8 +29,9 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
 import time
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -46,7 +47,11 @@ from ..viz import group_warnings
 
 log = logging.getLogger("ecogsteer.run")
 
-__all__ = ["run_pipeline", "run_from_args"]
+__all__ = ["run_pipeline", "run_from_args", "EXIT_FAILED_RECORDINGS", "FAILURE_STAGES"]
+
+#: Exit status of ``ecogsteer run`` when the run completed but some recordings of the cohort failed (their
+#: rows are in ``run.json`` ``failures``); distinct from 2 (invalid input, nothing run) and 1 (internal error).
+EXIT_FAILED_RECORDINGS = 3
 
 
 @dataclass
@@ -65,6 +70,81 @@ def _stage(stages: list, name: str, detail: str = ""):
         yield
     finally:
         stages.append(_Stage(name, time.perf_counter() - t, detail))
+
+
+# --------------------------------------------------------------------------- failures
+
+#: The stages a recording of a cohort can fail in (the ``stage`` of a row of ``run.json`` ``failures``).
+FAILURE_STAGES = ("data", "select", "estimate", "control", "steer")
+
+
+class _Guard:
+    """The stage a guarded block of one recording is in (:meth:`_Failures.guard`); the block may advance it."""
+
+    def __init__(self, stage: str):
+        self.stage = stage
+
+
+class _Failures:
+    """The recordings of a cohort that could not be analysed, one row each.
+
+    With ``keep_going`` (a cohort without ``--fail-fast``), an exception in a
+    block guarded by :meth:`guard` makes the recording a row of the table —
+    its name, file, stage, one-line reason and the exception's type — and
+    calls ``drop(name)``, which removes whatever the recording had staged;
+    the run goes on with the others.  Without it, the exception propagates
+    (the behaviour of a single recording, and of ``--fail-fast``).
+    """
+
+    def __init__(self, keep_going: bool, files: dict, drop=None):
+        self.keep_going = keep_going
+        self.files = dict(files)  # recording name -> its file name (or dataset)
+        self.rows: list[dict] = []
+        self.drop = drop
+        self._internal: set[str] = set()  # recordings that failed on an unexpected exception (a bug)
+
+    def failed(self, name) -> bool:
+        return any(r["recording"] == name for r in self.rows)
+
+    @contextmanager
+    def guard(self, name: str, stage: str):
+        g = _Guard(stage)
+        try:
+            yield g
+        except Exception as exc:  # KeyboardInterrupt and SIGTERM (BaseException) still stop the run
+            if not self.keep_going:
+                raise
+            self.record(name, g.stage, exc)
+
+    def record(self, name: str, stage: str, exc: BaseException) -> dict:
+        from ..safety import terminal_line
+
+        reason = terminal_line(str(exc) or type(exc).__name__)
+        row = {"recording": name, "file": self.files.get(name, name), "stage": stage, "reason": reason,
+               "error": type(exc).__name__}
+        self.rows.append(row)
+        if not isinstance(exc, (ValueError, OSError, MemoryError)):
+            self._internal.add(name)
+        log.error("recording %s failed in the %s stage (%s): %s", name, stage, row["error"], reason)
+        log.debug("recording %s: the traceback", name, exc_info=exc)
+        if self.drop is not None:
+            self.drop(name)
+        return row
+
+    def none_left(self, n_total: int) -> Exception:
+        """The error of a cohort none of whose recordings could be analysed (nothing is published): invalid
+        input (exit status 2) unless a recording failed on an unexpected exception (status 1)."""
+        rows = "; ".join(f"{r['recording']} ({r['stage']}: {r['reason']})" for r in self.rows)
+        msg = (f"none of the {n_total} recordings could be analysed, nothing was published (the previous outputs, "
+               f"if any, are unchanged): {rows}")
+        return RuntimeError(msg) if self._internal else PipelineError(msg)
+
+
+def _summary_line(n_total: int, failures: list) -> str:
+    """``10 of 12 recordings analysed; 2 failed (see run.json)``."""
+    k = len(failures)
+    word = "recording" if n_total == 1 else "recordings"
+    return f"{n_total - k} of {n_total} {word} analysed" + (f"; {k} failed (see run.json)" if k else "")
 
 
 # --------------------------------------------------------------------------- data
@@ -127,100 +207,120 @@ _PREDICTABILITY_KEYS = ("horizon", "horizon_seconds", "beyond", "horizon_persist
 
 
 def _estimate_recordings(p: Pipeline, recordings, out: Path, *, parallel, scheduler, workers, progress,
-                         use_cache, rerun=None, stage_dir: Path | None = None, spill_dir=None) -> dict:
+                         use_cache, rerun=None, stage_dir: Path | None = None, spill_dir=None, cohort=None,
+                         failures: _Failures | None = None) -> dict:
     """The estimate and select stages, for every recording.
 
     Returns ``{name: {"run", "recording", "estimates", "selected"}}``; writes
     ``estimates.npz``, ``windows.csv`` and ``estimation.json`` to ``stage_dir``
-    (one recording) or ``stage_dir/<name>/`` (a cohort); the cache lives in
-    ``out/.cache/<name>/``.  With ``spill_dir``, the large arrays of every
-    recording's result are memory maps of files there (valid while it exists).
+    (one recording) or ``stage_dir/<name>/`` (a ``cohort``, default: more than
+    one recording); the cache lives in ``out/.cache/<name>/``.  With
+    ``spill_dir``, the large arrays of every recording's result are memory
+    maps of files there (valid while it exists).  With ``failures``, a
+    recording that fails is a row of that table (:class:`_Failures`) and
+    has no entry in the result.
     """
+    results = {}
+    cohort = len(recordings) > 1 if cohort is None else cohort
+    failures = failures or _Failures(False, {})
+    stage_dir = out if stage_dir is None else stage_dir
+    for name, spec, rec in list(recordings):  # (a failure's drop removes it from the list)
+        with failures.guard(name, "estimate") as g:
+            results[name] = _estimate_one(p, name, spec, rec, out, g, parallel=parallel, scheduler=scheduler,
+                                          workers=workers, progress=progress, use_cache=use_cache, rerun=rerun,
+                                          folder=confine(stage_dir, name) if cohort else stage_dir,
+                                          stage_dir=stage_dir, spill_dir=spill_dir)
+    return results
+
+
+def _estimate_one(p: Pipeline, name, spec, rec, out: Path, g: _Guard, *, parallel, scheduler, workers, progress,
+                  use_cache, rerun, folder: Path, stage_dir: Path, spill_dir) -> dict:
+    """The estimate and select stages of one recording (see :func:`_estimate_recordings`), its outputs in
+    ``folder``; ``g.stage`` follows the stage it is in."""
     from ..estimation.selection import EDGE_SUPPORT_RULE, select_models
     from ..viz import rerun as rrv
     from .estimate import (estimate_recording, predictability, quality_summary, sensitivity_of_change, skill_summary,
                            write_estimates)
 
-    results = {}
     e, sel = p.estimate, p.select
     pre, ictal = sel.at("pre"), sel.at("ictal")
     fit = dict(memory=e.memory, alpha_max=e.alpha_max, unknown_inputs=e.unknown_inputs, lam=e.lam,
                lam_scale=e.lam_scale, ci=e.ci, thresholds=e.thresholds, coupling=e.coupling)
-    for name, spec, rec in recordings:
-        result = estimate_recording(
-            rec, window=p.windows.length, step=p.windows.step, history=p.windows.history,
-            preprocessing=_preprocessing(p.preprocess), t_min=spec.t_min, t_max=spec.t_max,
-            estimator=e.estimator, progress=progress, parallel=parallel, scheduler=scheduler, workers=workers,
-            cache_dir=confine(out, ".cache", name) if use_cache else None, chunk_windows=p.cohort.chunk_windows,
-            spill_dir=spill_dir, **fit)
-        stage_dir = out if stage_dir is None else stage_dir
-        files = write_estimates(stage_dir if len(recordings) == 1 else confine(stage_dir, name), result)
-        selected = sensitivity = None
-        if result.onset is not None:
-            selected = {}
-            for key, m in zip(("pre", "ictal"), select_models(result, pre=pre, ictal=ictal, how=sel.how)):
-                for w in group_warnings(m.warnings):
-                    log.warning("%s: %s", name, w)
-                selected[key] = {"alpha": m.alpha, "A": m.A, "t": float(np.mean(m.relative)),
-                                 "relative": m.relative, "how": m.how, "description": m.description,
-                                 "t_start": m.t_start, "t_stop": m.t_stop, "windows": list(m.windows),
-                                 "state": from_volts(m.x_end, STEERING_UNITS),  # ecogsteer.units
-                                 "channels": list(result.channels), "A_plus_diag_alpha": m.A_plus_diag_alpha,
-                                 "lag2_weight": m.lag2_weight, "alpha_spread": m.alpha_spread,
-                                 "n_used": m.n_used, "flagged": m.flagged, "ambiguous": m.ambiguous,
-                                 "warnings": list(m.warnings), "sfreq": result.sfreq,
-                                 "edge_support": m.edge_support, "supported_edges": m.supported_edges,
-                                 "n_supported_edges": m.n_supported_edges}
-            if p.sensitivity.enabled:
-                sensitivity = sensitivity_of_change(
-                    rec, window=p.windows.length, step=p.windows.step, history=p.windows.history,
-                    estimator=e.estimator, preprocessing=_preprocessing(p.preprocess), pre=pre, ictal=ictal,
-                    how=sel.how, estimators=p.sensitivity.estimators, bands=p.sensitivity.bands,
-                    windows=p.sensitivity.windows, base=result, onset=result.onset, offset=result.offset,
-                    **{k: v for k, v in fit.items() if k != "thresholds"}, holdout=0.2)
-        if selected:  # multi-step skill of the models' windows, up to the longest steering horizon
-            H = max([sp.horizon or 100 for sp in p.steer if sp.source == "selected"] or [int(round(result.sfreq))])
-            curves = predictability(rec, result, {k: m["windows"] for k, m in selected.items()}, H,
-                                    preprocessing=_preprocessing(p.preprocess))
-            for key, m in selected.items():
-                m["predictability"] = curves[key]
-        root = rrv._root(name)
-        _log_recording(rerun, rec, result, selected, root=root)
-        if selected:
-            for key in ("pre", "ictal"):
-                rrv.log_network(rerun, f"{root}/network/{key}", selected[key]["A"], list(result.channels),
-                                supported=selected[key]["supported_edges"], support_rule=EDGE_SUPPORT_RULE)
-        estimates = {"t_start": result.t_start, "t_stop": result.t_stop, "alpha": result.alpha, "A": result.A,
-                     "r2": result.r2_overall, "r2_channels": result.r2, "channels": list(result.channels),
-                     "sfreq": result.sfreq, "reed_radius": result.reed_radius,
-                     "soz_channels": list(result.soz_channels), "estimator": e.estimator,
-                     "quality_summary": quality_summary(result), "coupling": result.settings.get("coupling")}
-        for key in ("alpha_ci", "long_memory_unstable", "alpha_modes", "alpha_ambiguous", "alpha_mle",
-                    "quality", "hf_score", "rel_err_persistence", "rel_err_var1", "rel_err_persistence_channels",
-                    "rel_err_linear", "rel_err_uncoupled", "penalty", "penalty_rel",
-                    "lag2_weight", "A_plus_diag_alpha", "alpha_rule"):
-            if getattr(result, key) is not None:
-                estimates[key] = getattr(result, key)
-        results[name] = {
-            "run": {"file": rec.name, "windows": result.n_windows, "channels": list(result.channels),
-                    "bad_channels": dict(result.bad_channels), "kept_channels": dict(result.kept_channels),
-                    "soz_channels": list(result.soz_channels), "quality": quality_summary(result),
-                    "skill": skill_summary(result), "coupling": result.settings.get("coupling"),
-                    "models": {k: {"description": v["description"], "flagged": v["flagged"],
-                                   "ambiguous": v["ambiguous"], "warnings": v["warnings"],
-                                   "supported_edges": v["n_supported_edges"],
-                                   "edge_support_rule": EDGE_SUPPORT_RULE,
-                                   "predictability": {k2: v["predictability"][k2] for k2 in _PREDICTABILITY_KEYS}
-                                   if v.get("predictability") else None}
-                               for k, v in (selected or {}).items()},
-                    "files": [str(f.relative_to(stage_dir)) for f in files.values()]},
-            "recording": dict(result.recording, bad_channels=dict(result.bad_channels),
-                              kept_channels=dict(result.kept_channels),
-                              channels=list(result.channels), preprocessing=list(result.preprocessing)),
-            "estimates": estimates, "selected": selected, "sensitivity": sensitivity,
-            "signals": _onset_signals(rec, result), "paths": files, "result": result,
-        }
-    return results
+    result = estimate_recording(
+        rec, window=p.windows.length, step=p.windows.step, history=p.windows.history,
+        preprocessing=_preprocessing(p.preprocess), t_min=spec.t_min, t_max=spec.t_max,
+        estimator=e.estimator, progress=progress, parallel=parallel, scheduler=scheduler, workers=workers,
+        cache_dir=confine(out, ".cache", name) if use_cache else None, chunk_windows=p.cohort.chunk_windows,
+        spill_dir=spill_dir, **fit)
+    files = write_estimates(folder, result)
+    selected = sensitivity = None
+    if result.onset is not None:
+        g.stage = "select"
+        selected = {}
+        for key, m in zip(("pre", "ictal"), select_models(result, pre=pre, ictal=ictal, how=sel.how)):
+            for w in group_warnings(m.warnings):
+                log.warning("%s: %s", name, w)
+            selected[key] = {"alpha": m.alpha, "A": m.A, "t": float(np.mean(m.relative)),
+                             "relative": m.relative, "how": m.how, "description": m.description,
+                             "t_start": m.t_start, "t_stop": m.t_stop, "windows": list(m.windows),
+                             "state": from_volts(m.x_end, STEERING_UNITS),  # ecogsteer.units
+                             "channels": list(result.channels), "A_plus_diag_alpha": m.A_plus_diag_alpha,
+                             "lag2_weight": m.lag2_weight, "alpha_spread": m.alpha_spread,
+                             "n_used": m.n_used, "flagged": m.flagged, "ambiguous": m.ambiguous,
+                             "warnings": list(m.warnings), "sfreq": result.sfreq,
+                             "edge_support": m.edge_support, "supported_edges": m.supported_edges,
+                             "n_supported_edges": m.n_supported_edges}
+        g.stage = "estimate"
+        if p.sensitivity.enabled:
+            sensitivity = sensitivity_of_change(
+                rec, window=p.windows.length, step=p.windows.step, history=p.windows.history,
+                estimator=e.estimator, preprocessing=_preprocessing(p.preprocess), pre=pre, ictal=ictal,
+                how=sel.how, estimators=p.sensitivity.estimators, bands=p.sensitivity.bands,
+                windows=p.sensitivity.windows, base=result, onset=result.onset, offset=result.offset,
+                **{k: v for k, v in fit.items() if k != "thresholds"}, holdout=0.2)
+    if selected:  # multi-step skill of the models' windows, up to the longest steering horizon
+        H = max([sp.horizon or 100 for sp in p.steer if sp.source == "selected"] or [int(round(result.sfreq))])
+        curves = predictability(rec, result, {k: m["windows"] for k, m in selected.items()}, H,
+                                preprocessing=_preprocessing(p.preprocess))
+        for key, m in selected.items():
+            m["predictability"] = curves[key]
+    root = rrv._root(name)
+    _log_recording(rerun, rec, result, selected, root=root)
+    if selected:
+        for key in ("pre", "ictal"):
+            rrv.log_network(rerun, f"{root}/network/{key}", selected[key]["A"], list(result.channels),
+                            supported=selected[key]["supported_edges"], support_rule=EDGE_SUPPORT_RULE)
+    estimates = {"t_start": result.t_start, "t_stop": result.t_stop, "alpha": result.alpha, "A": result.A,
+                 "r2": result.r2_overall, "r2_channels": result.r2, "channels": list(result.channels),
+                 "sfreq": result.sfreq, "reed_radius": result.reed_radius,
+                 "soz_channels": list(result.soz_channels), "estimator": e.estimator,
+                 "quality_summary": quality_summary(result), "coupling": result.settings.get("coupling")}
+    for key in ("alpha_ci", "long_memory_unstable", "alpha_modes", "alpha_ambiguous", "alpha_mle",
+                "quality", "hf_score", "rel_err_persistence", "rel_err_var1", "rel_err_persistence_channels",
+                "rel_err_linear", "rel_err_uncoupled", "penalty", "penalty_rel",
+                "lag2_weight", "A_plus_diag_alpha", "alpha_rule"):
+        if getattr(result, key) is not None:
+            estimates[key] = getattr(result, key)
+    return {
+        "run": {"file": rec.name, "windows": result.n_windows, "channels": list(result.channels),
+                "bad_channels": dict(result.bad_channels), "kept_channels": dict(result.kept_channels),
+                "soz_channels": list(result.soz_channels), "quality": quality_summary(result),
+                "skill": skill_summary(result), "coupling": result.settings.get("coupling"),
+                "warnings": list(rec.warnings),  # what the reader accepted with a warning (a truncated file)
+                "models": {k: {"description": v["description"], "flagged": v["flagged"],
+                               "ambiguous": v["ambiguous"], "warnings": v["warnings"],
+                               "supported_edges": v["n_supported_edges"],
+                               "edge_support_rule": EDGE_SUPPORT_RULE,
+                               "predictability": {k2: v["predictability"][k2] for k2 in _PREDICTABILITY_KEYS}
+                               if v.get("predictability") else None}
+                           for k, v in (selected or {}).items()},
+                "files": [str(f.relative_to(stage_dir)) for f in files.values()]},
+        "recording": dict(result.recording, bad_channels=dict(result.bad_channels),
+                          kept_channels=dict(result.kept_channels),
+                          channels=list(result.channels), preprocessing=list(result.preprocessing)),
+        "estimates": estimates, "selected": selected, "sensitivity": sensitivity,
+        "signals": _onset_signals(rec, result), "paths": files, "result": result,
+    }
 
 
 def _onset_segment(result, before: float = 10.0, after: float = 20.0) -> tuple[float, float]:
@@ -338,8 +438,9 @@ def _note_predictability(result, model: dict) -> None:
         s["message"] = (s.get("message", "").rstrip() + " " + note).strip()
 
 
-def _problems(p: Pipeline, spec, selected: dict):
-    """The steering problems of one ``[[steer]]`` table (one per recording for ``selected``).
+def _problems(p: Pipeline, spec, selected: dict, cohort: bool | None = None):
+    """The steering problems of one ``[[steer]]`` table (one per recording for ``selected``; named
+    ``<recording>_<name>`` in a ``cohort``, by default when ``selected`` holds more than one).
 
     Returns a list of ``(name, problem, graph or None, state names or None[, warnings])``; problems
     built on flagged models carry the models' warnings.
@@ -381,7 +482,7 @@ def _problems(p: Pipeline, spec, selected: dict):
         net = DTLFON(src["alpha"], src["A"], _input_matrix(spec, src["channels"], rec_name))
         x0 = _x_from(spec.x0, a, models, n, where)
         xd = _x_from(spec.xd, b, models, n, where)
-        name = spec.name if len(selected) == 1 else check_name(f"{rec_name}_{spec.name}", f"{where}: the folder "
+        name = spec.name if not (len(selected) > 1 if cohort is None else cohort) else check_name(f"{rec_name}_{spec.name}", f"{where}: the folder "
                                                                 f"name for recording {rec_name!r}", PipelineError)
         problem = SteeringProblem(net, dst["alpha"], dst["A"], x0, xd, spec.horizon or 100, name=name,
                                   sfreq=src.get("sfreq"), units=STEERING_UNITS, **common)
@@ -410,7 +511,7 @@ def _input_matrix(spec, channels, rec_name) -> np.ndarray:
 def run_pipeline(p: Pipeline | str | os.PathLike, out, *, rerun: str | None = None, rerun_url: str | None = None,
                  parallel: str | None = None, scheduler: str | None = None, workers: int | None = None,
                  pdf: bool | None = None, report: bool | None = None, progress: bool = True,
-                 use_cache: bool = True, layout: str | None = None) -> dict:
+                 use_cache: bool = True, layout: str | None = None, fail_fast: bool | None = None) -> dict:
     """Run every stage of a pipeline and write its outputs under ``out``.
 
     Parameters
@@ -437,11 +538,27 @@ def run_pipeline(p: Pipeline | str | os.PathLike, out, *, rerun: str | None = No
         ``.bidsignore``) and the results of each recording are also placed
         as ``out/derivatives/ecogsteer/sub-*/[ses-*/]ieeg/…_desc-dtlfon_*``
         (:mod:`ecogsteer.io.bids`).
+    fail_fast : bool, optional
+        Overrides ``[cohort].fail_fast``.  By default a cohort (more than one
+        ``[[recordings]]``) keeps going past a recording that cannot be
+        analysed: it becomes a row of ``run["failures"]`` (recording, file,
+        stage, one-line reason, exception type), leaves nothing published,
+        and every other recording is analysed, steered and published.  With
+        ``fail_fast`` the first failure stops the run, as for a single
+        recording.
 
     Returns
     -------
     dict
-        The run summary also written to ``DIR/run.json``.
+        The run summary also written to ``DIR/run.json``; ``run["summary"]``
+        counts the recordings analysed and failed.
+
+    Raises
+    ------
+    PipelineError
+        Also when no recording of a cohort could be analysed: then nothing is
+        published and the previous outputs in ``out`` are left as they were
+        (``RuntimeError`` if one of them failed on an unexpected exception).
     """
     from ..viz import rerun as rrv
 
@@ -477,7 +594,8 @@ def run_pipeline(p: Pipeline | str | os.PathLike, out, *, rerun: str | None = No
         with rs.scratch(".windows-") as spill:
             return _run(p, out, rs.staging, mode=mode, url=url, parallel=parallel, scheduler=scheduler,
                         workers=workers, want_report=want_report, want_pdf=want_pdf, bids_root=bids_root,
-                        progress=progress, use_cache=use_cache, spill_dir=spill)
+                        progress=progress, use_cache=use_cache, spill_dir=spill,
+                        fail_fast=p.cohort.fail_fast if fail_fast is None else bool(fail_fast))
 
 
 def _steer_dims(spec, recordings) -> list[tuple[int, int]]:
@@ -518,10 +636,12 @@ def _check_steering_sizes(p: Pipeline, recordings) -> None:
 
 
 def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, scheduler, workers, want_report,
-         want_pdf, bids_root, progress, use_cache, spill_dir=None) -> dict:
+         want_pdf, bids_root, progress, use_cache, spill_dir=None, fail_fast: bool = False) -> dict:
     """The stages of :func:`run_pipeline`, writing into the staging folder ``stage_dir`` of ``out``.
 
-    ``spill_dir``: where the per-window results are kept on disk while the run lasts.
+    ``spill_dir``: where the per-window results are kept on disk while the run lasts.  In a cohort
+    (more than one ``[[recordings]]``) without ``fail_fast``, a recording that fails is a row of
+    ``run["failures"]`` and leaves nothing staged; the others go on.
     """
     from ..core.design import steer
     from ..io.results import write_steering
@@ -535,33 +655,74 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
     rrd = stage_dir / "recording.rrd" if mode == "save" else None
     run = {"pipeline": p.name, "ecogsteer": __version__, "recordings": {}, "steering": {}, "files": []}
 
+    if p.simulate is not None:
+        from .schema import RecordingSpec
+        specs = None  # simulated below, in the data stage
+    else:
+        specs = p.recordings
+    n_total = 1 if p.simulate is not None else len(specs)
+    cohort = n_total > 1  # the layout (DIR/<recording>/…) follows the pipeline file, not what succeeded
     recordings, truth = [], None
+    est_results, selected, control_items = {}, {}, {}
+    steering_items, extra_figs, topo, steer_files = [], {}, {}, {}
+    per_recording = [s for s in p.steer if s.source == "selected"]
+    rec_stream = None
+
+    def drop(name):
+        """Remove everything recording ``name`` staged: its folders, files, entries and Rerun tab."""
+        own = [name] + [f"{name}_{s.name}" for s in per_recording]
+        for folder in own:
+            target = confine(stage_dir, folder)
+            if target.is_dir() and not target.is_symlink():
+                shutil.rmtree(target)
+        prefixes = tuple(f"{f}/" for f in own)
+        run["files"] = [f for f in run["files"] if not f.startswith(prefixes)]
+        run["recordings"].pop(name, None)
+        run.get("control", {}).pop(name, None)
+        for folder in own[1:]:
+            run["steering"].pop(folder, None)
+            steer_files.pop(folder, None)
+        steering_items[:] = [it for it in steering_items if it.get("recording") != name]
+        for d in (est_results, selected, control_items):
+            d.pop(name, None)
+        recordings[:] = [r for r in recordings if r[0] != name]
+        rrv.log_failure(rec_stream, failures.rows[-1])
+
+    names = {recording_name(s): (s.path and Path(s.path).name) or s.dataset for s in specs or ()}
+    failures = _Failures(cohort and not fail_fast, names, drop)
+
+    def check_left():
+        if failures.rows and len(failures.rows) == n_total:
+            raise failures.none_left(n_total)
+
     with stage("data"):
         if p.simulate is not None:
-            from .schema import RecordingSpec
             path, truth = _simulate_recording(p.simulate, stage_dir)
             specs = (RecordingSpec(path=str(path.resolve()), name="simulated"),)
-        else:
-            specs = p.recordings
         for spec in specs:
-            rec = _read(p, spec)
-            recordings.append((recording_name(spec), spec, rec))
+            name = recording_name(spec)
+            with failures.guard(name, "data"):
+                recordings.append((name, spec, _read(p, spec)))
     needs_onset = [s for s in p.steer if s.source == "selected"]
-    for name, _spec, rec in recordings if needs_onset else ():
-        if rec.onset is None:  # before estimating: the selection needs the onset
-            raise PipelineError(f"{needs_onset[0]._where}: source = \"selected\" needs a seizure onset, but "
-                                f"recording {name} has none (no annotation or BIDS event); give onset = ... "
-                                "(seconds) in its [[recordings]] table")
-    if p.control is not None:
-        for name, _spec, rec in recordings:
-            if rec.onset is None:
+    for name, _spec, rec in list(recordings):
+        with failures.guard(name, "select"):
+            if needs_onset and rec.onset is None:  # before estimating: the selection needs the onset
+                raise PipelineError(f"{needs_onset[0]._where}: source = \"selected\" needs a seizure onset, but "
+                                    f"recording {name} has none (no annotation or BIDS event); give onset = ... "
+                                    "(seconds) in its [[recordings]] table")
+            if p.control is not None and rec.onset is None:
                 raise PipelineError(f"{p.path} [control]: needs a seizure onset (the pre-ictal and ictal models are "
                                     f"selected around it), but recording {name} has none; give onset = ... "
                                     "(seconds) in its [[recordings]] table")
-    _check_steering_sizes(p, recordings)
-    folders = [name for name, _, _ in recordings] if len(recordings) > 1 else []
-    folders += [s.name for s in p.steer] if len(recordings) <= 1 else [
-        f"{r}_{s.name}" if s.source == "selected" else s.name for s in p.steer for r, _, _ in recordings]
+    _check_steering_sizes(p, [])
+    for r in list(recordings):
+        with failures.guard(r[0], "steer"):
+            _check_steering_sizes(p, [r])
+    check_left()
+    all_names = [recording_name(s) for s in specs]
+    folders = list(all_names) if cohort else []
+    folders += [s.name for s in p.steer] if not cohort else [
+        f"{r}_{s.name}" if s.source == "selected" else s.name for s in p.steer for r in all_names]
     lower = [f.lower() for f in folders]
     if len(set(lower)) != len(lower):
         clash = sorted({f for f in folders if lower.count(f.lower()) > 1})
@@ -575,68 +736,77 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
                                  recording_id=f"{p.name}", blueprint=bp)
     ok = False
     try:
-        est_results = {}
+        for row in failures.rows:  # the data-stage failures, now that the stream is open
+            rrv.log_failure(rec_stream, row)
         if recordings:
             with stage("estimate", f"{len(recordings)} recording(s)"):
-                est_results = _estimate_recordings(
+                est_results.update(_estimate_recordings(
                     p, recordings, out, parallel=parallel or p.cohort.parallel,
                     scheduler=scheduler or p.cohort.scheduler, workers=workers or p.cohort.workers,
                     progress=progress, use_cache=use_cache, rerun=rec_stream, stage_dir=stage_dir,
-                    spill_dir=spill_dir)
+                    spill_dir=spill_dir, cohort=cohort, failures=failures))
             for name, er in est_results.items():
                 run["recordings"][name] = er["run"]
                 run["files"] += er["run"]["files"]
+            check_left()
 
-        selected = {name: er["selected"] for name, er in est_results.items() if er.get("selected")}
-        control_items = {}
+        selected.update({name: er["selected"] for name, er in est_results.items() if er.get("selected")})
         if p.control is not None:
             with stage("control", f"{len(est_results)} recording(s)"):
-                control_items = _control_stage(p, est_results, stage_dir, run, rec_stream,
-                                               n_jobs=workers or p.cohort.workers)
-        steering_items, extra_figs, topo, steer_files = [], {}, {}, {}
+                control_items.update(_control_stage(p, est_results, stage_dir, run, rec_stream,
+                                                    n_jobs=workers or p.cohort.workers, cohort=cohort,
+                                                    failures=failures))
+            check_left()
         with stage("steer"):
-            problems = []
+            problems = []  # (spec, the recording its models came from or None, name, problem, graph, chans, …)
             for spec in p.steer:
-                if spec.source == "selected" and not selected:
+                if spec.source != "selected":
+                    problems += [(spec, None, *t) for t in _problems(p, spec, selected, cohort)]
+                    continue
+                if not selected:
                     raise PipelineError(f"{spec._where}: no pre-ictal/ictal models were selected "
                                         "(does the recording have a seizure onset? give onset = ... "
                                         "in [[recordings]])")
-                problems += [(spec, *t) for t in _problems(p, spec, selected)]
-            single = len(problems) == 1
-            origin = {}  # problem name -> the recording its models came from
-            for spec in p.steer:
-                if spec.source == "selected":
-                    for rec_name in selected:
-                        origin[spec.name if len(selected) == 1 else f"{rec_name}_{spec.name}"] = rec_name
-            for _spec, name, problem, graph, chans, *warned in problems:
-                result = steer(problem)
-                rec_name = origin.get(name)
-                if rec_name:
-                    _note_predictability(result, selected[rec_name]["ictal" if _spec.reverse else "pre"])
-                folder = stage_dir if single else confine(stage_dir, name)
-                files = write_steering(folder, result)
-                run["steering"][name] = {k: result.summary[k] for k in (
-                    "status", "final_error", "final_error_bound", "reachability_rank", "parameters_feasible",
-                    "state_reachable", "energy_u", "energy_u_tilde", "A_mismatch", "alpha_unsteered")}
-                for k in ("predictability_horizon", "predictability_horizon_seconds", "predictability_beyond"):
-                    if k in result.summary:
-                        run["steering"][name][k] = result.summary[k]
-                run["files"] += [str(f.relative_to(stage_dir)) for f in files.values()]
-                chans = chans or [f"x{i + 1}" for i in range(problem.network.n)]
-                steer_files[name] = files
-                dt = 1.0 / float(est_results[rec_name]["estimates"]["sfreq"]) if rec_name else None
-                steering_items.append({"name": name, "arrays": result.arrays(), "summary": result.summary,
-                                       "channels": chans, "warnings": warned[0] if warned else [],
-                                       "recording": rec_name, "dt": dt, "units": "µV" if rec_name else None})
-                if warned and warned[0]:
-                    run["steering"][name]["warnings"] = list(warned[0])
-                rrv.log_steering(rec_stream, name, x=result.x, u=result.u, u_tilde=result.u_tilde, K=result.K,
-                                 channels=chans, x_target=result.x_target, xd=problem.xd,
-                                 summary=result.summary, amplification=result.amplification, dt=dt)
-                if graph is not None:
-                    topo[name] = (problem, graph)
-                log.info("steer %s: %s (final error %.3g)", name, result.summary["status"],
-                         result.summary["final_error"])
+                for rec_name, models in list(selected.items()):
+                    with failures.guard(rec_name, "steer"):
+                        problems += [(spec, rec_name, *t) for t in _problems(p, spec, {rec_name: models}, cohort)]
+            single = not cohort and len(problems) == 1
+            for _spec, rec_name, name, problem, graph, chans, *warned in problems:
+                if rec_name is not None and failures.failed(rec_name):
+                    continue
+                with failures.guard(rec_name, "steer") if rec_name else nullcontext():
+                    result = steer(problem)
+                    if rec_name:
+                        _note_predictability(result, selected[rec_name]["ictal" if _spec.reverse else "pre"])
+                    folder = stage_dir if single else confine(stage_dir, name)
+                    files = write_steering(folder, result)
+                    run["steering"][name] = {k: result.summary[k] for k in (
+                        "status", "final_error", "final_error_bound", "reachability_rank", "parameters_feasible",
+                        "state_reachable", "energy_u", "energy_u_tilde", "A_mismatch", "alpha_unsteered")}
+                    for k in ("predictability_horizon", "predictability_horizon_seconds", "predictability_beyond"):
+                        if k in result.summary:
+                            run["steering"][name][k] = result.summary[k]
+                    run["files"] += [str(f.relative_to(stage_dir)) for f in files.values()]
+                    chans = chans or [f"x{i + 1}" for i in range(problem.network.n)]
+                    steer_files[name] = files
+                    dt = 1.0 / float(est_results[rec_name]["estimates"]["sfreq"]) if rec_name else None
+                    notes = list(warned[0]) if warned else []
+                    if rec_name:  # a truncated recording: every problem made from it says so
+                        notes = [f"{name}: recording {rec_name}: {w}"
+                                 for w in run["recordings"][rec_name].get("warnings", ())] + notes
+                    steering_items.append({"name": name, "arrays": result.arrays(), "summary": result.summary,
+                                           "channels": chans, "warnings": notes,
+                                           "recording": rec_name, "dt": dt, "units": "µV" if rec_name else None})
+                    if notes:
+                        run["steering"][name]["warnings"] = notes
+                    rrv.log_steering(rec_stream, name, x=result.x, u=result.u, u_tilde=result.u_tilde, K=result.K,
+                                     channels=chans, x_target=result.x_target, xd=problem.xd,
+                                     summary=result.summary, amplification=result.amplification, dt=dt)
+                    if graph is not None:
+                        topo[name] = (problem, graph)
+                    log.info("steer %s: %s (final error %.3g)", name, result.summary["status"],
+                             result.summary["final_error"])
+            check_left()
 
         if bp is not None:  # the final layout: the channels kept, one tab per <recording>_<name> problem
             final, layout = _blueprint(recordings, steering_items, p, est_results, topo)
@@ -657,15 +827,16 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
                           "models": models_for_report.get(name), "sensitivity": er.get("sensitivity"),
                           "signals": er.get("signals"), "control": control_items.get(name)}
                          for name, er in est_results.items()]
-                if len(items) == 1:
+                if len(items) == 1 and not cohort:
                     one = {k: v for k, v in items[0].items() if k != "name"}
-                    cohort = None
+                    group = None
                 else:
                     one = {} if items else {"models": models_for_report.get(None)}
-                    cohort = items or None
+                    group = items or None
                 html = build_report(
-                    stage_dir / "report.html", title=f"ecogsteer — {p.name}", recordings=cohort, **one,
-                    steering=steering_items or None, figures=extra_figs or None, pdf=want_pdf)
+                    stage_dir / "report.html", title=f"ecogsteer — {p.name}", recordings=group, **one,
+                    steering=steering_items or None, figures=extra_figs or None, pdf=want_pdf,
+                    failures={"rows": failures.rows, "total": n_total} if failures.rows else None)
                 run["files"].append(str(html.relative_to(stage_dir)))
                 if want_pdf:
                     run["files"].append("report.pdf")
@@ -677,40 +848,53 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
     if published:
         run["files"].append(str(Path(published).relative_to(stage_dir)))
     run["stages"] = [asdict(s) for s in stages]
+    if p.has_data:
+        run["summary"] = {"recordings": n_total, "analysed": n_total - len(failures.rows),
+                          "failed": len(failures.rows), "line": _summary_line(n_total, failures.rows)}
+    run["failures"] = list(failures.rows)  # [] when every recording was analysed
     atomic_write_json(stage_dir / "run.json", run)
     return run
 
 
-def _control_stage(p: Pipeline, est_results: dict, stage_dir: Path, run: dict, stream, *, n_jobs: int = 1) -> dict:
+def _control_stage(p: Pipeline, est_results: dict, stage_dir: Path, run: dict, stream, *, n_jobs: int = 1,
+                   cohort: bool | None = None, failures: _Failures | None = None) -> dict:
     """The ``[control]`` stage: :func:`ecogsteer.pipeline.control.analyse_estimates` of every recording,
     written as ``control.csv``/``control.npz``/``control.json`` beside its estimates, logged to Rerun;
-    returns the report data of each recording."""
+    returns the report data of each recording (a recording that fails: a row of ``failures``)."""
+    run["control"] = {}
+    out = {}
+    cohort = len(est_results) > 1 if cohort is None else cohort
+    failures = failures or _Failures(False, {})
+    for name, er in list(est_results.items()):
+        with failures.guard(name, "control"):
+            out[name] = _control_one(p, name, er, stage_dir, run, stream, n_jobs=n_jobs, cohort=cohort)
+    return out
+
+
+def _control_one(p: Pipeline, name: str, er: dict, stage_dir: Path, run: dict, stream, *, n_jobs: int,
+                 cohort: bool) -> dict:
     from .control import analyse_estimates, control_report_data, write_control
     from ..viz import rerun as rrv
 
     c, sel = p.control, p.select
-    run["control"] = {}
-    out = {}
-    for name, er in est_results.items():
-        result = er["result"]
-        analysis = analyse_estimates(
-            result, horizon_seconds=c.horizon, pre=sel.at("pre"), ictal=sel.at("ictal"), how=sel.how,
-            time_resolved=c.map, map_energies=c.map_energies and "energy" in c.metrics, n_jobs=n_jobs,
-            memory=c.memory, actuators=c.actuators or None, objective=c.objective, metrics=c.metrics,
-            n_permutations=c.permutations, seed=c.seed, energy_max_channels=c.energy_max_channels)
-        folder = stage_dir if len(est_results) == 1 else confine(stage_dir, name)
-        files = write_control(folder, analysis)
-        run["files"] += [str(f.relative_to(stage_dir)) for f in files.values()]
-        data = control_report_data(analysis)
-        run["control"][name] = {
-            "horizon": analysis.horizon, "horizon_seconds": analysis.horizon_seconds,
-            "actuators": None if analysis.selection is None else [analysis.channels[i]
-                                                                  for i in analysis.selection.chosen],
-            "onset_zone_auc": {k: {"auc": v.auc, "p_value": v.p_value} for k, v in analysis.onset_stats.items()},
-            "missing": {k: v for k, v in analysis.missing.items() if v != "not requested"}}
-        rrv.log_control(stream, data, root=rrv._root(name), sfreq=analysis.sfreq)
-        out[name] = data
-    return out
+    result = er["result"]
+    analysis = analyse_estimates(
+        result, horizon_seconds=c.horizon, pre=sel.at("pre"), ictal=sel.at("ictal"), how=sel.how,
+        time_resolved=c.map, map_energies=c.map_energies and "energy" in c.metrics, n_jobs=n_jobs,
+        memory=c.memory, actuators=c.actuators or None, objective=c.objective, metrics=c.metrics,
+        n_permutations=c.permutations, seed=c.seed, energy_max_channels=c.energy_max_channels)
+    folder = confine(stage_dir, name) if cohort else stage_dir
+    files = write_control(folder, analysis)
+    run["files"] += [str(f.relative_to(stage_dir)) for f in files.values()]
+    data = control_report_data(analysis)
+    run["control"][name] = {
+        "horizon": analysis.horizon, "horizon_seconds": analysis.horizon_seconds,
+        "actuators": None if analysis.selection is None else [analysis.channels[i]
+                                                              for i in analysis.selection.chosen],
+        "onset_zone_auc": {k: {"auc": v.auc, "p_value": v.p_value} for k, v in analysis.onset_stats.items()},
+        "missing": {k: v for k, v in analysis.missing.items() if v != "not requested"}}
+    rrv.log_control(stream, data, root=rrv._root(name), sfreq=analysis.sfreq)
+    return data
 
 
 def _place_bids(root, p, recordings, est_results, steering_items, steer_files) -> list[str]:
@@ -857,11 +1041,17 @@ def run_from_args(args) -> int:
     run = run_pipeline(args.pipeline, args.out, rerun=mode, rerun_url=url, parallel=parallel,
                        scheduler=args.scheduler, workers=args.workers, pdf=args.pdf,
                        report=False if args.no_report else None, progress=not args.no_progress,
-                       use_cache=not args.no_cache, layout=args.layout)
+                       use_cache=not args.no_cache, layout=args.layout,
+                       fail_fast=True if getattr(args, "fail_fast", False) else None)
     for name, s in run["steering"].items():
         print(escape_controls(f"{name}: status={s['status']} final_error={s['final_error']:.3g}"))
     where = args.out if not run.get("bids") else Path(args.out) / "derivatives" / "ecogsteer" / "runs" / run["pipeline"]
     print(escape_controls(f"outputs in {where}: {', '.join(run['files'])}"))
     if run.get("bids"):
         print(escape_controls(f"BIDS derivatives in {args.out}: {', '.join(run['bids'])}"))
-    return 0
+    for row in run.get("failures", ()):
+        print(escape_controls(f"failed: {row['recording']} ({row['file']}) in the {row['stage']} stage: "
+                              f"{row['reason']}"))
+    if run.get("summary"):  # the last line: how many recordings were analysed
+        print(escape_controls(run["summary"]["line"]))
+    return EXIT_FAILED_RECORDINGS if run.get("failures") else 0

@@ -107,6 +107,8 @@ is optional and has defaults::
     parallel = "serial"        # or "dask" (LocalCluster, or --scheduler ADDRESS)
     workers = 2
     chunk_windows = 32
+    fail_fast = false          # true: stop at the first recording that fails (the CLI's --fail-fast);
+                               # false: the others go on, the failed ones are listed in run.json and the report
 
 Errors name the bad key and the file.
 """
@@ -629,6 +631,7 @@ class CohortSpec:
     workers: int = 2
     chunk_windows: int = 32
     scheduler: str | None = None
+    fail_fast: bool = False
     _where: str = field(default="[cohort]", repr=False)
 
     def __post_init__(self):
@@ -645,6 +648,7 @@ class CohortSpec:
                                 f"got {self.workers}")
         if self.scheduler is not None:
             _check_type(self._where, "scheduler", self.scheduler, (str,), "an address string")
+        _check_type(self._where, "fail_fast", self.fail_fast, (bool,), "true or false")
 
 
 @dataclass(frozen=True)

@@ -45,7 +45,11 @@ __all__ = ["RECORDING_FIELDS", "STATUS_TEXT", "build_report", "html_to_pdf", "fi
 #: The only fields of ``recording`` that are rendered.
 RECORDING_FIELDS = ("file", "format", "sfreq", "n_samples", "duration", "channels", "bad_channels",
                     "preprocessing", "onset", "offset", "onset_source", "soz_channels", "soz_source",
-                    "kept_channels")
+                    "kept_channels", "warnings")
+
+#: The columns of the failures table (``run.json`` ``failures``; docs/report.md).
+FAILURE_COLUMNS = (("recording", "recording"), ("file", "file"), ("stage", "failed in stage"),
+                   ("reason", "reason"), ("error", "exception type"))
 
 #: The report's unit convention (docs/report.md).
 UNITS_TEXT = ("signals and model states x in µV (recorded volts × 10⁶); α, A and B are dimensionless; inputs u "
@@ -195,7 +199,21 @@ def _recording_section(rec: Mapping) -> dict:
         else:
             steps.append((str(st), ""))
     rows.append(("units", UNITS_TEXT))
-    return {"rows": rows, "bad": bad_rows, "kept": kept_rows, "steps": steps}
+    notes = [f"Read with a warning: the file is {w}." if str(w).startswith("truncated") else
+             f"Read with a warning: {w}." for w in safe.get("warnings") or ()]
+    return {"rows": rows, "bad": bad_rows, "kept": kept_rows, "steps": steps, "notes": notes}
+
+
+def _failures_section(failures: Mapping) -> dict:
+    """The recordings of a cohort that could not be analysed: one row each (:data:`FAILURE_COLUMNS`)."""
+    rows = _get(failures, "rows", "failures")
+    total = int(_get(failures, "total", "failures"))
+    table = [[str(r.get(k) if r.get(k) is not None else "—") for k, _ in FAILURE_COLUMNS] for r in rows]
+    intro = (f"{len(rows)} of {total} recordings could not be analysed. Each is listed with the stage it failed in "
+             "and the reason; nothing of it is published (no folder, no steering problem, no section), and every "
+             "other recording was analysed as usual. A run on the same output folder retries them and reuses "
+             "the cached window fits of the others.")
+    return {"head": [label for _, label in FAILURE_COLUMNS], "rows": table, "intro": intro}
 
 
 def _soz_label(c, soz) -> str:
@@ -1009,6 +1027,7 @@ _STANDARD_LIMITS = [
 
 
 _HEADINGS = {
+    "failures": "Recordings that failed",
     "recording": "The recording",
     "raw": "Raw signals around the onset",
     "alpha": "Fractional order α(t)",
@@ -1260,6 +1279,7 @@ def _recording_blocks(item: Mapping, *, prefix: str = "") -> dict:
             heading = _HEADINGS[key] + (" and the seizure" if key == "alpha" and onset is not None else "")
             sections.append({"key": key, "id": f"{prefix}{key}", "heading": heading, "data": data})
     return {"sections": sections, "fit": fit, "channels": channels, "limits": limit_items,
+            "rec_warnings": list((recording or {}).get("warnings") or ()) if isinstance(recording, Mapping) else [],
             "nets": mod["nets"] if mod else None, "est_raw": estimates, "sfreq": sfreq,
             "shown": bool(est or mod or ctrl)}
 
@@ -1267,7 +1287,7 @@ def _recording_blocks(item: Mapping, *, prefix: str = "") -> dict:
 # --------------------------------------------------------------------------- public API
 def build_report(out_html, *, title: str, recording=None, estimates=None, models=None, steering=None,
                  limits=None, figures=None, pdf: bool = False, sensitivity=None, signals=None,
-                 recordings=None, control=None) -> Path:
+                 recordings=None, control=None, failures=None) -> Path:
     """Write a self-contained HTML report (and optionally ``<stem>.pdf``).
 
     Every section is optional and rendered only when its input is given (and
@@ -1337,6 +1357,12 @@ def build_report(out_html, *, title: str, recording=None, estimates=None, models
         ``signals``, ``control`` (as above).  Each recording gets its own section, and a
         cross-recording summary pairs the pre-ictal and ictal models.  Do not
         combine with the single-recording arguments.
+    failures : dict, optional
+        The recordings of a cohort that could not be analysed: ``{"rows": [...],
+        "total": N}``, each row with ``recording``, ``file``, ``stage``,
+        ``reason`` and ``error`` (the exception type), as in ``run.json``;
+        ``total`` counts every recording of the run.  Rendered as the first
+        section, "Recordings that failed", and one line of "At a glance".
     pdf : bool
         Also print the page to ``out_html.with_suffix(".pdf")`` with the
         system Chromium (see :func:`html_to_pdf`); Chromium is looked up
@@ -1399,8 +1425,18 @@ def build_report(out_html, *, title: str, recording=None, estimates=None, models
     else:
         lim = _STANDARD_LIMITS[:1] + limit_items + _STANDARD_LIMITS[1:] + [str(s) for s in (limits or [])]
     figs = [_figure(f, str(caption)) for caption, f in (figures or {}).items()]
-    # the first screen: model quality, then how each steering problem ended
+    # the first screen: the recordings that failed, model quality, then how each steering problem ended
     findings = []
+    fail_sec = _failures_section(failures) if failures and _get(failures, "rows", "failures") else None
+    if fail_sec is not None:
+        named = ", ".join(f"{r[0]} ({r[2]})" for r in fail_sec["rows"])
+        findings.append({"level": "bad", "text": f"{len(fail_sec['rows'])} of {int(failures['total'])} recordings "
+                         f"could not be analysed and are not in this report: {named}. See “Recordings that "
+                         "failed”."})
+    for b in blocks:
+        for w in (b.get("rec_warnings") or ()):
+            findings.append({"level": "warn", "text": (f"Recording {b['name']}: " if b["name"] else "The recording: ")
+                             + (f"the file is {w}" if str(w).startswith("truncated") else str(w)) + "."})
     for b in blocks:
         if b["fit"] is not None:
             findings.append({"level": b["fit"]["level"], "text": _fit_sentence(b["fit"], b["name"] or "")})
@@ -1427,6 +1463,8 @@ def build_report(out_html, *, title: str, recording=None, estimates=None, models
         findings.append({"level": level, "text": text})
     # sections, numbered in order ("Additional figures" unnumbered)
     top = []
+    if fail_sec is not None:
+        top.append({"key": "failures", "id": "failures", "heading": _HEADINGS["failures"], "data": fail_sec})
     if cohort:
         for b in blocks:
             top.append({"key": "recording_group", "id": b["id"], "heading": f"Recording {b['name']}",

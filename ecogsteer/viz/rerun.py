@@ -76,6 +76,8 @@ recordings of a cohort never share an entity:
 ``<origin>/seizure``                            onset → offset bracket on each time-series panel
 ``<root>/events``                               text log (seizure onset/offset, status)
 ``<root>/network/<pre|ictal>``                  network graphs (:func:`log_network`)
+``/failures/<recording>``                       a recording of a cohort that could not be analysed:
+                                                its stage and reason (static ``TextLog``, ERROR)
 ``/steering/<name>/x/achieved``                 trajectory of the original network
 ``/steering/<name>/x/target``                   trajectory of the target network
 ``/steering/<name>/x/desired``                  the desired state x_d (markers)
@@ -137,6 +139,7 @@ __all__ = [
     "log_steering",
     "log_network",
     "log_event",
+    "log_failure",
     "log_model_windows",
 ]
 
@@ -888,6 +891,17 @@ def log_event(rec, text: str, *, t: float, sfreq: float, level: str = "INFO", en
     t = as_array([t], "t", ndim=1)
     rec.send_columns(entity, indexes=_recording_index(t, _check_sfreq(sfreq)),
                      columns=rr.TextLog.columns(text=[str(text)], level=[level]), strict=True)
+
+
+def log_failure(rec, row: dict) -> None:
+    """Log one row of a run's failures table (``recording``, ``file``, ``stage``, ``reason``, ``error``) as a
+    static ERROR text at ``/failures/<recording>``, shown by the run's text log whatever the time."""
+    if rec is None:
+        return
+    text = (f"{row['recording']} ({row['file']}) failed in the {row['stage']} stage, not analysed "
+            f"[{row['error']}]: {row['reason']}")
+    rec.log(f"/failures/{_entity_part(row['recording'], 'recording name')}", rr.TextLog(text, level="ERROR"),
+            static=True, strict=True)
 
 
 def log_estimates(rec, t_start, alpha, A, channels, *, sfreq, onset=None, offset=None,

@@ -714,8 +714,7 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
                 raise PipelineError(f"{p.path} [control]: needs a seizure onset (the pre-ictal and ictal models are "
                                     f"selected around it), but recording {name} has none; give onset = ... "
                                     "(seconds) in its [[recordings]] table")
-    _check_steering_sizes(p, [])
-    for r in list(recordings):
+    for r in list(recordings):  # (the problems of known size were checked before the data)
         with failures.guard(r[0], "steer"):
             _check_steering_sizes(p, [r])
     check_left()
@@ -770,7 +769,8 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
                 for rec_name, models in list(selected.items()):
                     with failures.guard(rec_name, "steer"):
                         problems += [(spec, rec_name, *t) for t in _problems(p, spec, {rec_name: models}, cohort)]
-            single = not cohort and len(problems) == 1
+            # one problem in all (as the pipeline file reads, whatever failed): its files go to DIR itself
+            single = sum(n_total if s.source == "selected" else 1 for s in p.steer) == 1
             for _spec, rec_name, name, problem, graph, chans, *warned in problems:
                 if rec_name is not None and failures.failed(rec_name):
                     continue

@@ -3,7 +3,6 @@ is analysed, steered and published; the exit status says so (3), ``--fail-fast``
 re-run retries what failed and reuses the cached window fits of the rest; a truncated file says so."""
 
 import json
-import os
 from pathlib import Path
 
 import numpy as np

@@ -482,8 +482,9 @@ def _problems(p: Pipeline, spec, selected: dict, cohort: bool | None = None):
         net = DTLFON(src["alpha"], src["A"], _input_matrix(spec, src["channels"], rec_name))
         x0 = _x_from(spec.x0, a, models, n, where)
         xd = _x_from(spec.xd, b, models, n, where)
-        name = spec.name if not (len(selected) > 1 if cohort is None else cohort) else check_name(f"{rec_name}_{spec.name}", f"{where}: the folder "
-                                                                f"name for recording {rec_name!r}", PipelineError)
+        several = len(selected) > 1 if cohort is None else cohort
+        name = spec.name if not several else check_name(f"{rec_name}_{spec.name}", f"{where}: the folder "
+                                                        f"name for recording {rec_name!r}", PipelineError)
         problem = SteeringProblem(net, dst["alpha"], dst["A"], x0, xd, spec.horizon or 100, name=name,
                                   sfreq=src.get("sfreq"), units=STEERING_UNITS, **common)
         warned = [f"{name}: {w}" for m in (src, dst) for w in m.get("warnings", ())]

@@ -223,3 +223,39 @@ def test_a_truncated_recording_that_can_be_analysed_says_so(tmp_path, capsys):
     glance = html[html.index("At a glance"):html.index("</div>", html.index("At a glance"))]
     assert f"Recording cut: the file is {note}." in glance and "Recording whole: the file" not in glance
     assert f"Read with a warning: the file is {note}." in html
+
+
+@pytest.mark.timeout(TIMEOUT)
+def test_a_rerun_refits_none_of_the_sensitivity_variants(tmp_path, capsys):
+    write_edf(tmp_path / "r.edf", n=3, seconds=16.0, seed=4, onset=8.0)
+    f = pipeline(tmp_path, ["r.edf"], T=None)
+    f.write_text(f.read_text().replace("[sensitivity]\nenabled = false\n", "[sensitivity]\nenabled = true\n"
+                                       "estimators = ['profile']\nbands = ['none']\nwindows = [2.0]\n"))
+    out = tmp_path / "out"
+    assert cli(["run", f, "--out", out, "--no-progress"], capsys)[0] == 0
+    variants = {p: p.stat().st_mtime_ns for p in (out / ".cache" / "r" / "sensitivity").glob("*.npz")}
+    assert len(variants) == 2  # the 2-s windows around the pre-ictal and the ictal model
+    before = (out / "estimates.npz").read_bytes()
+    rc, err, stdout = cli(["run", f, "--out", out, "--no-progress"], capsys)
+    assert rc == 0 and stdout.strip().splitlines()[-1] == "1 of 1 recording analysed"
+    assert {p: p.stat().st_mtime_ns for p in variants} == variants  # none fitted again
+    assert (out / "estimates.npz").read_bytes() == before
+
+
+@pytest.mark.timeout(TIMEOUT)
+def test_a_recording_failing_in_the_steer_stage_takes_its_estimates_with_it(tmp_path, capsys):
+    write_edf(tmp_path / "a.edf", n=3, seconds=12.0, seed=0, onset=6.0)
+    write_edf(tmp_path / "b.edf", n=3, seconds=12.0, seed=1, onset=6.0)
+    f = pipeline(tmp_path, ["a.edf", ("b.edf", "channels = ['C1', 'C2']")], T=5)
+    f.write_text(f.read_text().replace("horizon = 5\n", "horizon = 5\ninputs = ['C0']\n"))
+    out = tmp_path / "out"
+    rc, err, stdout = cli(["run", f, "--out", out, "--no-progress"], capsys)
+    assert rc == 3 and stdout.strip().splitlines()[-1] == "1 of 2 recordings analysed; 1 failed (see run.json)"
+    [row] = json.loads((out / "run.json").read_text())["failures"]
+    assert (row["recording"], row["stage"], row["error"]) == ("b", "steer", "PipelineError")
+    assert "inputs names channel(s) C0 not among the channels of recording b (C1, C2)" in row["reason"]
+    files = published(out)
+    assert {"a/estimates.npz", "a_s/steering.npz"} <= set(files)
+    assert not [p for p in tree(out) if p == "b" or p.startswith(("b/", "b_s"))]  # its estimates went with it
+    run = json.loads((out / "run.json").read_text())
+    assert set(run["recordings"]) == {"a"} and not [p for p in run["files"] if p.startswith("b")]

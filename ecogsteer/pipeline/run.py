@@ -214,7 +214,7 @@ def _estimate_recordings(p: Pipeline, recordings, out: Path, *, parallel, schedu
     Returns ``{name: {"run", "recording", "estimates", "selected"}}``; writes
     ``estimates.npz``, ``windows.csv`` and ``estimation.json`` to ``stage_dir``
     (one recording) or ``stage_dir/<name>/`` (a ``cohort``, default: more than
-    one recording); the cache lives in ``out/.cache/<name>/``.  With
+    one recording); the cache lives in ``out/.cache/<name>/`` (``…/sensitivity/`` for the variants).  With
     ``spill_dir``, the large arrays of every recording's result are memory
     maps of files there (valid while it exists).  With ``failures``, a
     recording that fails is a row of that table (:class:`_Failures`) and
@@ -277,7 +277,9 @@ def _estimate_one(p: Pipeline, name, spec, rec, out: Path, g: _Guard, *, paralle
                 estimator=e.estimator, preprocessing=_preprocessing(p.preprocess), pre=pre, ictal=ictal,
                 how=sel.how, estimators=p.sensitivity.estimators, bands=p.sensitivity.bands,
                 windows=p.sensitivity.windows, base=result, onset=result.onset, offset=result.offset,
-                **{k: v for k, v in fit.items() if k != "thresholds"}, holdout=0.2)
+                **{k: v for k, v in fit.items() if k != "thresholds"}, holdout=0.2,
+                # the variants' window fits are cached too: a re-run refits none of them
+                cache_dir=confine(out, ".cache", name, "sensitivity") if use_cache else None)
     if selected:  # multi-step skill of the models' windows, up to the longest steering horizon
         H = max([sp.horizon or 100 for sp in p.steer if sp.source == "selected"] or [int(round(result.sfreq))])
         curves = predictability(rec, result, {k: m["windows"] for k, m in selected.items()}, H,

@@ -204,6 +204,16 @@ def test_twelve_recordings_a_truncated_edf_and_a_damaged_mat(tmp_path, capsys):
     rc, err, stdout = cli(["run", f, "--out", tmp_path / "ff", "--no-progress", "--fail-fast"], capsys)
     one_error_line(rc, [ln for ln in err if ln.startswith("ecogsteer:")], "sub90.edf: the file is truncated")
     assert not (tmp_path / "ff").exists() or tree(tmp_path / "ff") == {}
+    f.write_text(f.read_text().replace("path = 'sub90.edf'\nonset = 30.0", "path = 'sub90.edf'"))
+    rc, err, stdout = cli(["run", f, "--out", out, "--no-progress"], capsys)
+    assert rc == 3 and stdout.strip().splitlines()[-1] == "10 of 12 recordings analysed; 2 failed (see run.json)"
+    rows = json.loads((out / "run.json").read_text())["failures"]
+    assert [r["recording"] for r in rows] == ["sub90", "broken"]  # in the order of the file, not of the stages
+    cut = rows[0]
+    assert (cut["recording"], cut["stage"]) == ("sub90", "select")  # no onset at all: it cannot be selected
+    assert cut["reason"].endswith("; the file is truncated (the header promises 40 records (40 s), the file holds "
+                                  "19 complete records (19 s); only those are read): a mark in its missing part is "
+                                  "lost")
 
 
 @pytest.mark.timeout(TIMEOUT)

@@ -131,6 +131,11 @@ class _Failures:
             self.drop(name)
         return row
 
+    def in_order(self, names) -> list[dict]:
+        """The rows in the order of ``names`` (the pipeline file's), whatever stage each failed in."""
+        order = {n: i for i, n in enumerate(names)}
+        return sorted(self.rows, key=lambda r: order.get(r["recording"], len(order)))
+
     def none_left(self, n_total: int) -> Exception:
         """The error of a cohort none of whose recordings could be analysed (nothing is published): invalid
         input (exit status 2) unless a recording failed on an unexpected exception (status 1)."""
@@ -190,6 +195,13 @@ def _read(p: Pipeline, spec):
                           onset=spec.onset, offset=spec.offset, sfreq=spec.sfreq,
                           keep_identifiers=p.output.keep_identifiers, soz=spec.soz,
                           allow_external=spec.allow_external)
+
+
+def _truncation_hint(rec) -> str:
+    """``"; the file is truncated (…): …"`` for an error about a mark that a truncated recording lacks."""
+    cut = next((w for w in rec.warnings if w.startswith("truncated")), None)
+    return "" if cut is None else (f"; the file is truncated ({cut.split(': ', 1)[-1]}): a mark in its missing "
+                                   "part is lost")
 
 
 def _preprocessing(spec):
@@ -712,11 +724,11 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
             if needs_onset and rec.onset is None:  # before estimating: the selection needs the onset
                 raise PipelineError(f"{needs_onset[0]._where}: source = \"selected\" needs a seizure onset, but "
                                     f"recording {name} has none (no annotation or BIDS event); give onset = ... "
-                                    "(seconds) in its [[recordings]] table")
+                                    f"(seconds) in its [[recordings]] table{_truncation_hint(rec)}")
             if p.control is not None and rec.onset is None:
                 raise PipelineError(f"{p.path} [control]: needs a seizure onset (the pre-ictal and ictal models are "
                                     f"selected around it), but recording {name} has none; give onset = ... "
-                                    "(seconds) in its [[recordings]] table")
+                                    f"(seconds) in its [[recordings]] table{_truncation_hint(rec)}")
     for r in list(recordings):  # (the problems of known size were checked before the data)
         with failures.guard(r[0], "steer"):
             _check_steering_sizes(p, [r])
@@ -839,7 +851,7 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
                 html = build_report(
                     stage_dir / "report.html", title=f"ecogsteer — {p.name}", recordings=group, **one,
                     steering=steering_items or None, figures=extra_figs or None, pdf=want_pdf,
-                    failures={"rows": failures.rows, "total": n_total} if failures.rows else None)
+                    failures={"rows": failures.in_order(all_names), "total": n_total} if failures.rows else None)
                 run["files"].append(str(html.relative_to(stage_dir)))
                 if want_pdf:
                     run["files"].append("report.pdf")
@@ -854,7 +866,7 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
     if p.has_data:
         run["summary"] = {"recordings": n_total, "analysed": n_total - len(failures.rows),
                           "failed": len(failures.rows), "line": _summary_line(n_total, failures.rows)}
-    run["failures"] = list(failures.rows)  # [] when every recording was analysed
+    run["failures"] = failures.in_order(all_names)  # [] when every recording was analysed
     atomic_write_json(stage_dir / "run.json", run)
     return run
 

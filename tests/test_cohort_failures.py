@@ -269,3 +269,12 @@ def test_a_recording_failing_in_the_steer_stage_takes_its_estimates_with_it(tmp_
     assert not [p for p in tree(out) if p == "b" or p.startswith(("b/", "b_s"))]  # its estimates went with it
     run = json.loads((out / "run.json").read_text())
     assert set(run["recordings"]) == {"a"} and not [p for p in run["files"] if p.startswith("b")]
+
+
+def test_two_outputs_in_one_folder_are_refused_before_any_data_is_read(tmp_path, capsys):
+    for n in ("a", "b"):
+        (tmp_path / f"{n}.edf").write_bytes(b"not an EDF")  # never read: the pipeline is wrong first
+    f = pipeline(tmp_path, ["a.edf", ("b.edf", "name = 'a_s'")], T=5)
+    rc, err, _ = cli(["run", f, "--out", tmp_path / "out", "--no-progress"], capsys)
+    one_error_line(rc, [ln for ln in err if ln.startswith("ecogsteer:")], "two outputs would share the folder 'a_s'")
+    assert not (tmp_path / "out").exists() or tree(tmp_path / "out") == {}

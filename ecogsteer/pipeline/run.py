@@ -703,6 +703,16 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
         recordings[:] = [r for r in recordings if r[0] != name]
         rrv.log_failure(rec_stream, failures.rows[-1])
 
+    # before any data is read: the folders of every output, as the pipeline file names them
+    all_names = [recording_name(s) for s in specs] if specs is not None else ["simulated"]
+    folders = list(all_names) if cohort else []
+    folders += [s.name for s in p.steer] if not cohort else [
+        f"{r}_{s.name}" if s.source == "selected" else s.name for s in p.steer for r in all_names]
+    lower = [f.lower() for f in folders]
+    if len(set(lower)) != len(lower):
+        clash = sorted({f for f in folders if lower.count(f.lower()) > 1})
+        raise PipelineError(f"{p.path}: two outputs would share the folder {', '.join(map(repr, clash))}; "
+                            "rename a [[recordings]] or [[steer]] table")
     names = {recording_name(s): (s.path and Path(s.path).name) or s.dataset for s in specs or ()}
     failures = _Failures(cohort and not fail_fast, names, drop)
 
@@ -733,15 +743,6 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
         with failures.guard(r[0], "steer"):
             _check_steering_sizes(p, [r])
     check_left()
-    all_names = [recording_name(s) for s in specs]
-    folders = list(all_names) if cohort else []
-    folders += [s.name for s in p.steer] if not cohort else [
-        f"{r}_{s.name}" if s.source == "selected" else s.name for s in p.steer for r in all_names]
-    lower = [f.lower() for f in folders]
-    if len(set(lower)) != len(lower):
-        clash = sorted({f for f in folders if lower.count(f.lower()) > 1})
-        raise PipelineError(f"{p.path}: two outputs would share the folder {', '.join(map(repr, clash))}; "
-                            "rename a [[recordings]] or [[steer]] table")
 
     steer_names = [s.name for s in p.steer]
     channels0 = list(recordings[0][2].channels) if recordings else []

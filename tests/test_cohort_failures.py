@@ -278,3 +278,35 @@ def test_two_outputs_in_one_folder_are_refused_before_any_data_is_read(tmp_path,
     rc, err, _ = cli(["run", f, "--out", tmp_path / "out", "--no-progress"], capsys)
     one_error_line(rc, [ln for ln in err if ln.startswith("ecogsteer:")], "two outputs would share the folder 'a_s'")
     assert not (tmp_path / "out").exists() or tree(tmp_path / "out") == {}
+
+
+@pytest.mark.timeout(TIMEOUT)
+def test_a_write_that_fails_for_one_recording_fails_only_that_one(tmp_path):
+    """Every file past 100 kB fails to be written (RLIMIT_FSIZE: EFBIG, as a full disk would): only the
+    24-channel recording writes one, so it alone fails, in the estimate stage, and leaves nothing."""
+    import resource
+    import signal
+    import subprocess
+    import sys
+
+    write_edf(tmp_path / "a.edf", n=3, seconds=12.0, seed=0, onset=6.0)
+    write_edf(tmp_path / "big.edf", n=24, seconds=12.0, seed=5, onset=6.0)
+    write_edf(tmp_path / "c.edf", n=3, seconds=12.0, seed=1, onset=6.0)
+    f = pipeline(tmp_path, ["a.edf", "big.edf", "c.edf"], T=5)
+
+    def limit_writes():
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+        resource.setrlimit(resource.RLIMIT_FSIZE, (100_000, 100_000))
+
+    proc = subprocess.run([sys.executable, "-m", "ecogsteer.cli", "run", str(f), "--out", "out", "--no-progress"],
+                          capture_output=True, text=True, timeout=TIMEOUT, preexec_fn=limit_writes, cwd=tmp_path)
+    out = tmp_path / "out"
+    assert proc.returncode == 3, proc.stderr
+    assert proc.stdout.strip().splitlines()[-1] == "2 of 3 recordings analysed; 1 failed (see run.json)"
+    [row] = json.loads((out / "run.json").read_text())["failures"]
+    assert (row["recording"], row["stage"], row["error"]) == ("big", "estimate", "OutputError")
+    assert "big/estimates.npz" in row["reason"] and "file-size limit" in row["reason"]
+    assert {"a/estimates.npz", "a_s/steering.npz", "c/estimates.npz", "c_s/steering.npz"} <= set(published(out))
+    left = tree(out)
+    assert not [p for p in left if p.startswith(("big", ".staging")) or p.endswith((".tmp", ".partial"))
+                or "lock" in p], left

@@ -131,9 +131,9 @@ class Recording:
         ``"rda:sozNames"``, ``"channels.tsv"``, ``"user"`` or None.
     warnings : tuple of str
         What the reader accepted with a warning and every result of this
-        recording should carry, e.g. ``"truncated: the header promises 120
-        records (120 s), the file holds 39 complete records (39 s); only those
-        are read"`` (without the file name).
+        recording carries (without the file name); today a truncated EDF/BDF:
+        ``"truncated: the header promises 120 records (120 s), the file holds
+        39 complete records (39 s); only those are read"``.
 
     Examples
     --------

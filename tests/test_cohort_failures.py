@@ -305,7 +305,7 @@ def test_a_write_that_fails_for_one_recording_fails_only_that_one(tmp_path):
     assert proc.stdout.strip().splitlines()[-1] == "2 of 3 recordings analysed; 1 failed (see run.json)"
     [row] = json.loads((out / "run.json").read_text())["failures"]
     assert (row["recording"], row["stage"], row["error"]) == ("big", "estimate", "OutputError")
-    assert "big/estimates.npz" in row["reason"] and "file-size limit" in row["reason"]
+    assert row["reason"] == "cannot write out/big/estimates.npz: the file is larger than allowed (file-size limit)"
     assert {"a/estimates.npz", "a_s/steering.npz", "c/estimates.npz", "c_s/steering.npz"} <= set(published(out))
     left = tree(out)
     assert not [p for p in left if p.startswith(("big", ".staging")) or p.endswith((".tmp", ".partial"))

@@ -96,9 +96,10 @@ class _Failures:
     (the behaviour of a single recording, and of ``--fail-fast``).
     """
 
-    def __init__(self, keep_going: bool, files: dict, drop=None):
+    def __init__(self, keep_going: bool, files: dict, drop=None, staging: tuple | None = None):
         self.keep_going = keep_going
         self.files = dict(files)  # recording name -> its file name (or dataset)
+        self.staging = staging  # (staging folder, output folder): a reason names the file as it would be published
         self.rows: list[dict] = []
         self.drop = drop
         self._internal: set[str] = set()  # recordings that failed on an unexpected exception (a bug)
@@ -119,7 +120,10 @@ class _Failures:
     def record(self, name: str, stage: str, exc: BaseException) -> dict:
         from ..safety import terminal_line
 
-        reason = terminal_line(str(exc) or type(exc).__name__)
+        reason = str(exc) or type(exc).__name__
+        if self.staging is not None:
+            reason = reason.replace(*self.staging)
+        reason = terminal_line(reason)
         row = {"recording": name, "file": self.files.get(name, name), "stage": stage, "reason": reason,
                "error": type(exc).__name__}
         self.rows.append(row)
@@ -714,7 +718,7 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
         raise PipelineError(f"{p.path}: two outputs would share the folder {', '.join(map(repr, clash))}; "
                             "rename a [[recordings]] or [[steer]] table")
     names = {recording_name(s): (s.path and Path(s.path).name) or s.dataset for s in specs or ()}
-    failures = _Failures(cohort and not fail_fast, names, drop)
+    failures = _Failures(cohort and not fail_fast, names, drop, staging=(str(stage_dir), str(out)))
 
     def check_left():
         if failures.rows and len(failures.rows) == n_total:

@@ -310,3 +310,38 @@ def test_a_write_that_fails_for_one_recording_fails_only_that_one(tmp_path):
     left = tree(out)
     assert not [p for p in left if p.startswith(("big", ".staging")) or p.endswith((".tmp", ".partial"))
                 or "lock" in p], left
+
+
+@pytest.mark.timeout(2 * TIMEOUT)
+def test_a_cohort_with_onset_zones_gets_the_statistics_across_recordings(tmp_path, capsys):
+    """Issue 22, item 3: per recording the onset-zone AUC, across them the mean and a permutation test within
+    recordings; in run.json, onset_zone_cohort.csv and the report (with the forest plot), numbers that
+    match the recordings' own control.json."""
+    import pandas as pd
+
+    for i in range(3):
+        write_edf(tmp_path / f"s{i}.edf", n=5, seconds=12.0, seed=10 + i, onset=6.0)
+    entries = [(f"s{i}.edf", "soz = ['C0', 'C1']") for i in range(3)]
+    extra = ("[control]\nmetrics = ['average']\nactuators = 0\nmap = false\npermutations = 400\n"
+             "horizon = 0.05\n")
+    f = pipeline(tmp_path, entries, T=None, report=True, extra=extra)
+    out = tmp_path / "out"
+    rc, err, _ = cli(["run", f, "--out", out, "--no-progress"], capsys)
+    assert rc == 0, err
+    run = json.loads((out / "run.json").read_text())
+    oz = run["cohort"]["onset_zone"]["average_controllability"]
+    assert oz["n_recordings"] == 3 and "Exploratory" in oz["note"]
+    per = {r["recording"]: r for r in oz["recordings"]}
+    for i in range(3):  # each recording's AUC is the one its own control stage computed
+        own = json.loads((out / f"s{i}" / "control.json").read_text())
+        auc = own["onset_zone"]["metrics"]["average_controllability"]["auc"]
+        assert per[f"s{i}"]["auc"] == pytest.approx(auc, abs=1e-12)
+        assert per[f"s{i}"]["n_onset"] == 2 and per[f"s{i}"]["n_other"] == 3
+    assert oz["mean_auc"] == pytest.approx(np.mean([per[f"s{i}"]["auc"] for i in range(3)]))
+    csv = pd.read_csv(out / "onset_zone_cohort.csv")
+    assert list(csv["recording"]) == ["s0", "s1", "s2", "mean over recordings"]
+    assert csv["p_value"].iloc[-1] == pytest.approx(oz["p_value"])
+    assert "onset_zone_cohort.csv" in published(out)
+    html = (out / "report.html").read_text()
+    assert "The onset zone against the other electrodes, across recordings (exploratory)" in html
+    assert "labels permuted within each recording" in html and "exact stability test" in html

@@ -65,3 +65,40 @@ def test_paper_toy_pipeline(tmp_path):
     assert q["qp"]["feasible"] and q["peak_u"] <= 10.0 + 1e-6 and q["final_error_bound"] is not None
     run = json.loads((out / "run.json").read_text())
     assert set(run["steering"]) == {"toy", "toy_qp"}
+
+
+def _steer(tmp_path, body):
+    (tmp_path / "x.edf").write_bytes(b"")  # the schema checks that it exists, not what it holds
+    f = tmp_path / "p.toml"
+    f.write_text("name = 'h'\n[[recordings]]\npath = 'x.edf'\n[[steer]]\nname = 's'\n" + body)
+    return f
+
+
+@pytest.mark.parametrize("body, sfreq, steps", [
+    ("", 400.0, 400),                      # default: 1 s of the recording
+    ("", 1000.0, 1000),
+    ("horizon_seconds = 2.5\n", 400.0, 1000),
+    ("horizon_seconds = 0.01\n", 40.0, 1),  # never below one step
+    ("horizon = 77\n", 400.0, 77),
+])
+def test_steering_horizons_in_seconds(tmp_path, body, sfreq, steps):
+    (spec,) = load_pipeline(_steer(tmp_path, body)).steer
+    assert spec.steps(sfreq) == steps
+
+
+@pytest.mark.parametrize("body, needle", [
+    ("horizon = 100\nhorizon_seconds = 1.0\n", r"\[\[steer\]\] #1: give horizon \(steps\) or horizon_seconds, not both"),
+    ("source = 'paper:hup64'\nhorizon_seconds = 1.0\n", "horizon_seconds needs the sampling rate"),
+    ("horizon_seconds = -1.0\n", "horizon_seconds must be > 0"),
+    ("horizon_seconds = 'long'\n", "horizon_seconds must be a number"),
+])
+def test_steering_horizon_seconds_errors_name_the_key(tmp_path, body, needle):
+    with pytest.raises(PipelineError, match=needle):
+        load_pipeline(_steer(tmp_path, body))
+
+
+def test_paper_sources_keep_their_horizons(tmp_path):
+    f = tmp_path / "p.toml"
+    f.write_text("name = 'h'\n[[steer]]\nname = 'a'\nsource = 'paper:toy'\n[[steer]]\nname = 'b'\n"
+                 "source = 'paper:hup64'\n[[steer]]\nname = 'c'\nsource = 'topology:erdos_renyi'\n")
+    assert [s.steps() for s in load_pipeline(f).steer] == [150, 100, 60]

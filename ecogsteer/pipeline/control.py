@@ -33,7 +33,7 @@ from ..core.controllability import (ActuatorSelection, ControlMap, average_contr
                               select_actuators, steering_energies, time_resolved_control)
 from ..errors import ControlError
 from ..core.model import DTLFON, as_memory
-from ..core.onset_zone import EXPLORATORY, onset_zone_mask, onset_zone_statistics
+from ..core.onset_zone import EXPLORATORY, cohort_onset_zone_statistics, onset_zone_mask, onset_zone_statistics
 from ..units import from_volts
 
 __all__ = ["ControlAnalysis", "analyse_network", "analyse_problem", "analyse_estimates", "write_control",
@@ -449,6 +449,69 @@ def _finite(obj):
     if isinstance(obj, (float, np.floating)) and not math.isfinite(float(obj)):
         return None
     return obj
+
+
+def cohort_onset_zone(analyses, *, n_permutations: int = 10_000, seed: int = 0) -> dict:
+    """The onset zone against the other electrodes of each metric, across recordings (exploratory).
+
+    For every metric that at least two of the recordings' analyses compared
+    (their ``onset_stats``), :func:`ecogsteer.core.onset_zone.cohort_onset_zone_statistics`
+    of their electrodes: each recording's AUC with its interval, the mean AUC
+    over recordings and a permutation test that permutes the labels within
+    each recording.
+
+    Parameters
+    ----------
+    analyses : mapping of str -> ControlAnalysis
+        One per recording (name -> analysis).
+    n_permutations, seed : int
+
+    Returns
+    -------
+    dict of str -> CohortOnsetZoneStats
+        Metric -> statistics; metrics compared in fewer than two recordings are left out.
+    """
+    import pandas as pd
+
+    tables = {}
+    for name, a in analyses.items():
+        for col, st in a.onset_stats.items():
+            e = st.electrodes
+            tables.setdefault(col, []).append(pd.DataFrame({"recording": str(name), "onset_zone": e["onset_zone"],
+                                                            col: e["value"]}))
+    return {col: cohort_onset_zone_statistics(pd.concat(parts, ignore_index=True), col, direction="higher",
+                                              n_permutations=n_permutations, seed=seed)
+            for col, parts in tables.items() if len(parts) >= 2}
+
+
+#: Columns of ``onset_zone_cohort.csv`` (one row per metric and recording, then the metric's mean).
+COHORT_ONSET_ZONE_COLUMNS = ("metric", "recording", "n_onset", "n_other", "auc", "auc_low", "auc_high",
+                             "hedges_g", "p_value", "p_value_method")
+
+
+def write_cohort_onset_zone(out_dir, stats) -> Path:
+    """Write ``onset_zone_cohort.csv``: per metric, a row per recording and one for the mean over recordings.
+
+    The recordings' ``p_value`` is their own permutation test over electrodes;
+    the mean's is the test that permutes labels within each recording (see
+    :func:`cohort_onset_zone`).  Written atomically.
+    """
+    import pandas as pd
+
+    from ..atomic import atomic_write_text
+
+    rows = []
+    for col, st in stats.items():
+        for r in st.recordings.to_dict("records"):
+            rows.append({"metric": col, **{k: r[k] for k in COHORT_ONSET_ZONE_COLUMNS[1:-1]},
+                         "p_value_method": "electrodes of the recording permuted"})
+        rec = st.recordings
+        rows.append({"metric": col, "recording": "mean over recordings", "n_onset": int(rec["n_onset"].sum()),
+                     "n_other": int(rec["n_other"].sum()), "auc": st.mean_auc, "auc_low": st.mean_auc_low,
+                     "auc_high": st.mean_auc_high, "hedges_g": np.nan, "p_value": st.p_value,
+                     "p_value_method": f"labels permuted within each of {len(rec)} recordings"})
+    table = pd.DataFrame(rows, columns=list(COHORT_ONSET_ZONE_COLUMNS))
+    return atomic_write_text(Path(out_dir) / "onset_zone_cohort.csv", table.to_csv(index=False, na_rep="NaN"))
 
 
 def write_control(out_dir, a: ControlAnalysis) -> dict:

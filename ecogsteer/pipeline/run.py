@@ -297,7 +297,7 @@ def _estimate_one(p: Pipeline, name, spec, rec, out: Path, g: _Guard, *, paralle
                 # the variants' window fits are cached too: a re-run refits none of them
                 cache_dir=confine(out, ".cache", name, "sensitivity") if use_cache else None)
     if selected:  # multi-step skill of the models' windows, up to the longest steering horizon
-        H = max([sp.horizon or 100 for sp in p.steer if sp.source == "selected"] or [int(round(result.sfreq))])
+        H = max([sp.steps(result.sfreq) for sp in p.steer if sp.source == "selected"] or [int(round(result.sfreq))])
         curves = predictability(rec, result, {k: m["windows"] for k, m in selected.items()}, H,
                                 preprocessing=_preprocessing(p.preprocess))
         for key, m in selected.items():
@@ -473,17 +473,17 @@ def _problems(p: Pipeline, spec, selected: dict, cohort: bool | None = None):
     common = dict(memory=spec.memory, method=spec.method, constraints=cons)
     if spec.source == "paper:toy":
         return [(spec.name, SteeringProblem(DTLFON(TOY["alpha"], TOY["A"], TOY["B"]), TOY["alpha_d"], TOY["A_d"],
-                                            TOY["x0"], TOY["xd"], spec.horizon or TOY["horizon"], name=spec.name,
+                                            TOY["x0"], TOY["xd"], spec.steps(), name=spec.name,
                                             **common), None, None)]
     if spec.source == "paper:hup64":
         net = DTLFON(HUP64["alpha"], HUP64["A"], HUP64["B"])
         x0 = _x_from(spec.x0, "zeros", None, 6, where)
         xd = _x_from(spec.xd, "ones", None, 6, where)
-        return [(spec.name, SteeringProblem(net, HUP64["alpha_d"], HUP64["A_d"], x0, xd, spec.horizon or 100,
+        return [(spec.name, SteeringProblem(net, HUP64["alpha_d"], HUP64["A_d"], x0, xd, spec.steps(),
                                             name=spec.name, **common), None, None)]
     if spec.source.startswith("topology:"):
         kind = spec.source.split(":", 1)[1]
-        pr, G = topology_problem(kind, n=spec.n, seed=spec.seed, horizon=spec.horizon or 60,
+        pr, G = topology_problem(kind, n=spec.n, seed=spec.seed, horizon=spec.steps(),
                                  memory=spec.memory, method=spec.method)
         from dataclasses import replace
         return [(spec.name, replace(pr, constraints=cons, name=spec.name), G, None)]
@@ -503,7 +503,7 @@ def _problems(p: Pipeline, spec, selected: dict, cohort: bool | None = None):
         several = len(selected) > 1 if cohort is None else cohort
         name = spec.name if not several else check_name(f"{rec_name}_{spec.name}", f"{where}: the folder "
                                                         f"name for recording {rec_name!r}", PipelineError)
-        problem = SteeringProblem(net, dst["alpha"], dst["A"], x0, xd, spec.horizon or 100, name=name,
+        problem = SteeringProblem(net, dst["alpha"], dst["A"], x0, xd, spec.steps(src.get("sfreq")), name=name,
                                   sfreq=src.get("sfreq"), units=STEERING_UNITS, **common)
         warned = [f"{name}: {w}" for m in (src, dst) for w in m.get("warnings", ())]
         for w in group_warnings(warned):
@@ -647,7 +647,10 @@ def _check_steering_sizes(p: Pipeline, recordings) -> None:
     for spec in p.steer:
         if spec.source == "selected" and not recordings:
             continue
-        T = spec.horizon or (60 if spec.source.startswith("topology:") else 100)
+        if spec.source == "selected":  # the longest of the recordings' horizons (1 s is more steps at 1 kHz)
+            T = max(spec.steps(rec.sfreq) for _, _, rec in recordings)
+        else:
+            T = spec.steps()
         for n, q in _steer_dims(spec, recordings):
             check_memory(steering_memory(n, q, T, spec.method),
                          f"{spec._where}: steering over horizon = {T} ({n} states, {q} inputs, method {spec.method})",
@@ -832,6 +835,7 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
             final, layout = _blueprint(recordings, steering_items, p, est_results, topo)
             rrv.send_blueprint(rec_stream, final)
             run["rerun_layout"] = layout  # default_blueprint(**layout) rebuilds it, e.g. with another active tab
+        cohort_oz = _cohort_onset_zone(p, est_results, stage_dir, run) if cohort and p.control is not None else {}
         models_for_report = {name: _models_section(p, {name: m}, recordings, truth) for name, m in selected.items()}
         if not models_for_report:
             models_for_report = {None: _models_section(p, {}, recordings, truth)}
@@ -856,6 +860,7 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
                 html = build_report(
                     stage_dir / "report.html", title=f"ecogsteer — {p.name}", recordings=group, **one,
                     steering=steering_items or None, figures=extra_figs or None, pdf=want_pdf,
+                    cohort_onset_zone=cohort_oz or None,
                     failures={"rows": failures.in_order(all_names), "total": n_total} if failures.rows else None)
                 run["files"].append(str(html.relative_to(stage_dir)))
                 if want_pdf:
@@ -914,7 +919,23 @@ def _control_one(p: Pipeline, name: str, er: dict, stage_dir: Path, run: dict, s
         "onset_zone_auc": {k: {"auc": v.auc, "p_value": v.p_value} for k, v in analysis.onset_stats.items()},
         "missing": {k: v for k, v in analysis.missing.items() if v != "not requested"}}
     rrv.log_control(stream, data, root=rrv._root(name), sfreq=analysis.sfreq)
+    er["control_analysis"] = analysis  # for the statistics across recordings (dropped with the recording)
     return data
+
+
+def _cohort_onset_zone(p: Pipeline, est_results: dict, stage_dir: Path, run: dict) -> dict:
+    """The onset zone against the other electrodes across the recordings still analysed (issue 22, item 3):
+    :func:`ecogsteer.pipeline.control.cohort_onset_zone`, written as ``onset_zone_cohort.csv`` and into
+    ``run.json`` (``cohort.onset_zone``); ``{}`` with fewer than two recordings that compared a metric."""
+    from .control import cohort_onset_zone, write_cohort_onset_zone
+
+    analyses = {name: er["control_analysis"] for name, er in est_results.items() if er.get("control_analysis")}
+    stats = cohort_onset_zone(analyses, n_permutations=p.control.permutations, seed=p.control.seed)
+    if stats:
+        path = write_cohort_onset_zone(stage_dir, stats)
+        run["files"].append(str(path.relative_to(stage_dir)))
+        run["cohort"] = {"onset_zone": {k: v.as_dict() for k, v in stats.items()}}
+    return stats
 
 
 def _place_bids(root, p, recordings, est_results, steering_items, steer_files) -> list[str]:

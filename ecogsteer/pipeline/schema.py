@@ -73,7 +73,7 @@ is optional and has defaults::
     name = "pre_to_ictal"
     source = "selected"        # "selected" | "paper:toy" | "paper:hup64" | "topology:<kind>" | "inline"
     reverse = false            # steer ictal -> pre-ictal instead
-    horizon = 100
+    horizon_seconds = 1.0      # default for "selected": 1 s (T = round(1 s x sampling rate)); or horizon = 400 (steps)
     memory = "full"
     method = "min-energy"      # or "qp" with [steer.constraints]
     x0 = "pre"                 # "pre"/"ictal": last sample of that window (µV); "zeros"; or a list
@@ -433,12 +433,17 @@ MAX_TOPOLOGY_NODES = 100
 MAX_SCENARIO_HORIZON = 2000
 
 
+#: Horizon of a ``[[steer]]`` problem between models selected from a recording without ``horizon``/``horizon_seconds``.
+DEFAULT_HORIZON_SECONDS = 1.0
+
+
 @dataclass(frozen=True)
 class SteerSpec:
     name: str = "steering"
     source: str = "selected"
     reverse: bool = False
     horizon: int | None = None
+    horizon_seconds: float | None = None
     memory: object = "full"
     method: str = "min-energy"
     x0: object = None
@@ -451,6 +456,23 @@ class SteerSpec:
     state: dict | None = None
     inputs: list | None = None
     _where: str = field(default="[[steer]]", repr=False)
+
+    def steps(self, sfreq=None) -> int:
+        """The horizon ``T`` in steps: ``horizon``, else ``round(horizon_seconds × sfreq)``.
+
+        Without either, models selected from a recording are steered over
+        :data:`DEFAULT_HORIZON_SECONDS` (1 s: closed-loop stimulation works over
+        seconds); the paper's networks keep their horizons (toy 150, HUP64
+        100, topologies 60 steps).
+        """
+        if self.horizon is not None:
+            return int(self.horizon)
+        if self.source != "selected":
+            return 60 if self.source.startswith("topology:") else (150 if self.source == "paper:toy" else 100)
+        if not sfreq:
+            raise PipelineError(f"{self._where}: the horizon in seconds needs the recording's sampling rate")
+        s = DEFAULT_HORIZON_SECONDS if self.horizon_seconds is None else self.horizon_seconds
+        return max(1, int(round(s * float(sfreq))))
 
     def __post_init__(self):
         w = self._where
@@ -469,6 +491,14 @@ class SteerSpec:
             _check_type(w, "horizon", self.horizon, (int,), "a positive integer")
             if self.horizon < 1:
                 raise PipelineError(f"{w}: horizon must be >= 1")
+        if self.horizon_seconds is not None:
+            if self.horizon is not None:
+                raise PipelineError(f"{w}: give horizon (steps) or horizon_seconds, not both")
+            object.__setattr__(self, "horizon_seconds", _num(w, "horizon_seconds", self.horizon_seconds,
+                                                             positive=True))
+            if self.source != "selected":
+                raise PipelineError(f'{w}: horizon_seconds needs the sampling rate of a recording (source = '
+                                    f'"selected"); source = {show(self.source)} has none: give horizon in steps')
         object.__setattr__(self, "memory", _memory(w, self.memory))
         _check_type(w, "method", self.method, (str,), '"min-energy" or "qp"')
         if self.method not in ("min-energy", "qp"):

@@ -38,7 +38,8 @@ from ..estimation.coupling import SKILL_PREDICTORS, skill_losses
 from .figures import (HEATMAP_CHANNELS, PNG_SIGNATURE, figure_to_png_bytes, plot_alpha_timecourse,
                           plot_amplification, plot_channel_heatmap, plot_cohort_changes, plot_model_heatmaps,
                           plot_quality_flags, plot_raw_traces, plot_sensitivity, plot_stability, plot_steering,
-                          plot_control_electrodes, plot_control_energy_curve, plot_energy_vs_k, plot_predictability)
+                          plot_control_electrodes, plot_control_energy_curve, plot_energy_vs_k, plot_predictability,
+                          plot_onset_zone_forest)
 
 __all__ = ["RECORDING_FIELDS", "STATUS_TEXT", "build_report", "html_to_pdf", "find_chromium"]
 
@@ -1206,27 +1207,45 @@ def _cohort_rows(blocks: list) -> list[dict]:
         r["dalpha_median"], r["dalpha_range"] = float(np.median(d)), (float(d.min()), float(d.max()))
         r["dalpha_up"] = int(np.count_nonzero(d > 0))
         r["drho"] = r["rho_ictal"] - r["rho_pre"]
+        exact = _TESTS["long_memory_argument_principle"][0]
+        for key in ("pre", "ictal"):
+            v = [row["stable"] for row in b.get("stability_rows") or () if row["test"] == exact
+                 and row["model"] == _MODEL_LABELS[key]]
+            r[f"stable_{key}"] = v[0] if v else None
         r["dE_rel"] = float(np.linalg.norm(E["ictal"] - E["pre"]) / max(np.linalg.norm(E["pre"]), 1e-300))
         rows.append(r)
     return rows
 
 
-def _cohort_section(blocks: list) -> dict | None:
+def _cohort_section(blocks: list, steer=(), onset_zone=None) -> dict | None:
+    """The cross-recording section: the paired pre-ictal → ictal table, the exact stability verdicts and the
+    steering statuses per recording, and the onset-zone statistics across recordings when given."""
     rows = _cohort_rows(blocks)
+    oz = _cohort_onset_zone(onset_zone) if onset_zone else None
     if len(rows) < 2:
-        return None
+        return {"head": None, "rows": [], "verdict": [], "figure": None, "onset_zone": oz} if oz else None
 
     def iq(v):
         return "—" if not np.all(np.isfinite(v)) else f"[{v[0]:.3g}, {v[1]:.3g}]"
 
+    def verdict(v):
+        return "—" if v is None else ("stable" if v else "unstable")
+
+    statuses = {}
+    for sct in steer or ():
+        if sct.get("recording") is not None:
+            statuses.setdefault(sct["recording"], []).append(f"{sct['name']}: {sct['status']}")
     head = ["recording", "channels", "median α pre-ictal [IQR over windows]", "median α ictal [IQR]",
             "Δα per channel: median (range)", "channels where α rises", "ρ(A + diag α) pre-ictal [IQR]",
-            "ρ ictal [IQR]", "Δρ", "‖ΔE‖_F / ‖E_pre‖_F (E = A + diag α)"]
+            "ρ ictal [IQR]", "Δρ", "‖ΔE‖_F / ‖E_pre‖_F (E = A + diag α)",
+            "exact stability test: pre-ictal / ictal", "steering"]
     table = [[r["name"], str(r["n"]), f"{r['alpha_pre']:.3g} {iq(r['alpha_pre_iqr'])}",
               f"{r['alpha_ictal']:.3g} {iq(r['alpha_ictal_iqr'])}",
               f"{r['dalpha_median']:+.3g} ({r['dalpha_range'][0]:+.3g} … {r['dalpha_range'][1]:+.3g})",
               f"{r['dalpha_up']} of {r['n']}", f"{r['rho_pre']:.3g} {iq(r['rho_pre_iqr'])}",
-              f"{r['rho_ictal']:.3g} {iq(r['rho_ictal_iqr'])}", f"{r['drho']:+.3g}", f"{r['dE_rel']:.3g}"]
+              f"{r['rho_ictal']:.3g} {iq(r['rho_ictal_iqr'])}", f"{r['drho']:+.3g}", f"{r['dE_rel']:.3g}",
+              f"{verdict(r.get('stable_pre'))} / {verdict(r.get('stable_ictal'))}",
+              "; ".join(statuses.get(r["name"], [])) or "—"]
              for r in rows]
     N = len(rows)
     da = np.array([r["dalpha_median"] for r in rows])
@@ -1235,8 +1254,9 @@ def _cohort_section(blocks: list) -> dict | None:
     table.append([f"across {N} recordings", "", "", "", f"median {np.median(da):+.3g} ({da.min():+.3g} … "
                   f"{da.max():+.3g})", f"median α rises in {int(np.count_nonzero(da > 0))} of {N}", "", "",
                   f"median {np.median(dr):+.3g} ({dr.min():+.3g} … {dr.max():+.3g})",
-                  f"median {np.median(de):.3g} ({de.min():.3g} … {de.max():.3g})"])
-    verdict = [f"Median α over channels rises from the pre-ictal to the ictal model in {int(np.count_nonzero(da > 0))} "
+                  f"median {np.median(de):.3g} ({de.min():.3g} … {de.max():.3g})",
+                  f"ictal model unstable in {sum(r.get('stable_ictal') is False for r in rows)} of {N}", ""])
+    verdicts = [f"Median α over channels rises from the pre-ictal to the ictal model in {int(np.count_nonzero(da > 0))} "
                f"of {N} recordings; the one-step spectral radius ρ(A + diag α) rises in "
                f"{int(np.count_nonzero(dr > 0))} of {N}.",
                "Each recording's models are medians over their windows; the interquartile ranges over those "
@@ -1245,7 +1265,38 @@ def _cohort_section(blocks: list) -> dict | None:
     fig = _figure(plot_cohort_changes(rows), "Paired pre-ictal vs ictal summaries, one line per recording: "
                   "the median α over channels (left) and the spectral radius of A + diag α (right), with the "
                   "interquartile range over each model's windows.")
-    return {"head": head, "rows": table, "verdict": verdict, "figure": fig}
+    return {"head": head, "rows": table, "verdict": verdicts, "figure": fig, "onset_zone": oz}
+
+
+def _cohort_onset_zone(stats: Mapping) -> dict:
+    """The onset-zone statistics across recordings: sentences, the forest plot and the table (exploratory)."""
+    items = list(stats.values())
+    sentences = []
+    for st in items:
+        N = len(st.recordings)
+        ival = (f" (95 % interval over recordings {st.mean_auc_low:.2f} … {st.mean_auc_high:.2f})"
+                if np.isfinite(st.mean_auc_low) else "")
+        sentences.append(f"{st.metric}: the mean AUC over {N} recordings is {st.mean_auc:.2f}{ival}; "
+                         f"permuting the onset-zone labels within each recording gives p = {st.p_value:.2g} "
+                         f"({st.n_permutations} permutations)"
+                         + (f"; left out: {', '.join(f'{k} ({v})' for k, v in st.skipped.items())}"
+                            if st.skipped else "") + ".")
+    head = ["metric", "recording", "onset-zone + other electrodes", "AUC [95 % interval]", "Hedges' g",
+            "p (permutation)"]
+    rows = []
+    for st in items:
+        for r in st.recordings.to_dict("records"):
+            rows.append([st.metric, r["recording"], f"{r['n_onset']} + {r['n_other']}",
+                         f"{r['auc']:.2f} [{r['auc_low']:.2f}, {r['auc_high']:.2f}]",
+                         "—" if not np.isfinite(r["hedges_g"]) else f"{r['hedges_g']:+.2f}",
+                         f"{r['p_value']:.2g} (within the recording)"])
+        ival = (f"[{st.mean_auc_low:.2f}, {st.mean_auc_high:.2f}]" if np.isfinite(st.mean_auc_low) else "[—]")
+        rows.append([st.metric, "mean over recordings", "", f"{st.mean_auc:.2f} {ival}", "",
+                     f"{st.p_value:.2g} (labels permuted within each recording)"])
+    fig = _figure(plot_onset_zone_forest(items),
+                  "Onset-zone AUC per recording with Newcombe's 95 % interval (square area grows with the "
+                  "electrodes) and the mean over recordings (diamond: its t interval); AUC 0.5 is no difference.")
+    return {"sentences": sentences, "note": items[0].note, "head": head, "rows": rows, "figure": fig}
 
 
 def _recording_blocks(item: Mapping, *, prefix: str = "") -> dict:
@@ -1291,14 +1342,15 @@ def _recording_blocks(item: Mapping, *, prefix: str = "") -> dict:
             sections.append({"key": key, "id": f"{prefix}{key}", "heading": heading, "data": data})
     return {"sections": sections, "fit": fit, "channels": channels, "limits": limit_items,
             "rec_warnings": list((recording or {}).get("warnings") or ()) if isinstance(recording, Mapping) else [],
-            "nets": mod["nets"] if mod else None, "est_raw": estimates, "sfreq": sfreq,
+            "nets": mod["nets"] if mod else None, "stability_rows": mod["stability"] if mod else [],
+            "est_raw": estimates, "sfreq": sfreq,
             "shown": bool(est or mod or ctrl)}
 
 
 # --------------------------------------------------------------------------- public API
 def build_report(out_html, *, title: str, recording=None, estimates=None, models=None, steering=None,
                  limits=None, figures=None, pdf: bool = False, sensitivity=None, signals=None,
-                 recordings=None, control=None, failures=None) -> Path:
+                 recordings=None, control=None, failures=None, cohort_onset_zone=None) -> Path:
     """Write a self-contained HTML report (and optionally ``<stem>.pdf``).
 
     Every section is optional and rendered only when its input is given (and
@@ -1374,6 +1426,10 @@ def build_report(out_html, *, title: str, recording=None, estimates=None, models
         ``reason`` and ``error`` (the exception type), as in ``run.json``;
         ``total`` counts every recording of the run.  Rendered as the first
         section, "Recordings that failed", and one line of "At a glance".
+    cohort_onset_zone : dict of str -> CohortOnsetZoneStats, optional
+        The onset zone against the other electrodes across a cohort's recordings
+        (:func:`ecogsteer.pipeline.control.cohort_onset_zone`): sentences, a forest plot
+        and a table in the cross-recording section, labelled exploratory.
     pdf : bool
         Also print the page to ``out_html.with_suffix(".pdf")`` with the
         system Chromium (see :func:`html_to_pdf`); Chromium is looked up
@@ -1426,7 +1482,7 @@ def build_report(out_html, *, title: str, recording=None, estimates=None, models
         b = b if b is not None else (blocks[0] if len(blocks) == 1 else None)
         sec = _steering_section(it, b["channels"] if b else None, b["sfreq"] if b else None)
         steer.append(_steering_extras(sec, it, b["fit"] if b else None))
-    cohort_sec = _cohort_section(blocks) if cohort else None
+    cohort_sec = _cohort_section(blocks, steer, cohort_onset_zone) if cohort else None
     limit_items = [x for b in blocks for x in b["limits"]]
     if cohort:
         limit_items = list(dict.fromkeys(limit_items))

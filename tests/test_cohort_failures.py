@@ -345,3 +345,27 @@ def test_a_cohort_with_onset_zones_gets_the_statistics_across_recordings(tmp_pat
     html = (out / "report.html").read_text()
     assert "The onset zone against the other electrodes, across recordings (exploratory)" in html
     assert "labels permuted within each recording" in html and "exact stability test" in html
+
+
+@pytest.mark.timeout(2 * TIMEOUT)
+def test_a_steering_problem_over_seconds_with_its_horizon_sweep(tmp_path, capsys):
+    """Issue 21, item 4: [[steer]] horizon_seconds gives T = round(s x sfreq); sweep = true adds the final
+    error against horizons of 0.1 … 10 s to summary.json and a figure to the report, every horizon a row."""
+    write_edf(tmp_path / "s0.edf", n=2, seconds=12.0, seed=4, onset=6.0)
+    f = tmp_path / "one.toml"
+    f.write_text("name = 'one'\n[[recordings]]\npath = 's0.edf'\n" + SETTINGS
+                 + "[[steer]]\nname = 's'\nsource = 'selected'\nhorizon_seconds = 0.5\nsweep = true\n"
+                   "[output]\nrerun = 'off'\nreport = true\n")
+    out = tmp_path / "out"
+    rc, err, _ = cli(["run", f, "--out", out, "--no-progress"], capsys)
+    assert rc == 0, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["horizon"] == 64  # round(0.5 s x 128 Hz)
+    sweep = s["horizon_sweep"]
+    assert [r["horizon_seconds"] for r in sweep] == [0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0]
+    assert [r["horizon"] for r in sweep] == [13, 26, 64, 128, 256, 640, 1280]
+    assert all(r["status"] in ("ok", "inaccurate", "unverified", "skipped", "failed") for r in sweep)
+    row = next(r for r in sweep if r["horizon"] == 64)
+    assert row["status"] == s["status"] and row["final_error_relative"] == pytest.approx(s["final_error_relative"])
+    html = (out / "report.html").read_text()
+    assert "steered over horizons of 0.1 to 10 s" in html

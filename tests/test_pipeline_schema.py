@@ -91,6 +91,8 @@ def test_steering_horizons_in_seconds(tmp_path, body, sfreq, steps):
     ("source = 'paper:hup64'\nhorizon_seconds = 1.0\n", "horizon_seconds needs the sampling rate"),
     ("horizon_seconds = -1.0\n", "horizon_seconds must be > 0"),
     ("horizon_seconds = 'long'\n", "horizon_seconds must be a number"),
+    ("source = 'paper:toy'\nsweep = true\n", "sweep .horizons of 0.1 to 10 s. needs the sampling rate"),
+    ("sweep = 'yes'\n", "sweep must be true or false"),
 ])
 def test_steering_horizon_seconds_errors_name_the_key(tmp_path, body, needle):
     with pytest.raises(PipelineError, match=needle):

@@ -232,3 +232,25 @@ def test_neurovista_seizure_pair_both_directions_at_T1000(data_dir):
     pr = SteeringProblem(net_pre, net_ictal.alpha, net_ictal.A, x290, x320, 1000, sfreq=400.0)
     r = steer(pr)
     assert r.summary["status"] == "ok" and ld_error(pr, r) <= 1e-8
+
+
+# --------------------------------------------------------------------------- horizons in seconds (item 4)
+
+def test_horizon_sweep_rows_are_full_designs_and_say_what_was_skipped():
+    import dataclasses
+
+    from ecogsteer.core.design import horizon_sweep
+
+    net = DTLFON([0.6, 0.4], [[-0.2, 0.05], [0.0, -0.3]])
+    pr = SteeringProblem(net, DTLFON([0.7, 0.5], [[-0.3, 0.0], [0.1, -0.2]]), x0=[1.0, -1.0], xd=[0.5, 0.5],
+                         horizon=10, sfreq=200.0)
+    sw = horizon_sweep(pr, (0.05, 0.2, 1.0), max_work=4 * 100)
+    assert sw["horizon"].tolist() == [10, 40, 200]
+    assert sw["status"].tolist()[:2] == ["ok", "ok"] and sw["status"].iloc[2] == "skipped"
+    assert "above the sweep's budget" in sw["note"].iloc[2] and np.isnan(sw["final_error_relative"].iloc[2])
+    for T, e in zip(sw["horizon"][:2], sw["final_error_relative"][:2]):  # each row is steer at that horizon
+        r = steer(dataclasses.replace(pr, horizon=int(T)))
+        assert e == r.summary["final_error_relative"]
+        assert ld_error(dataclasses.replace(pr, horizon=int(T)), r, law=False) <= 1e-8
+    with pytest.raises(ValueError, match="no sampling rate"):
+        horizon_sweep(dataclasses.replace(pr, sfreq=None))

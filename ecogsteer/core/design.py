@@ -31,7 +31,7 @@ from .steering import (Feasibility, achieved_loop, closed_loop, combined_input, 
                        theorem2_check)
 from .fractional import gl_weights, weight_tail
 
-__all__ = ["STATUSES", "SteeringResult", "steer", "summarise", "truncation_bound"]
+__all__ = ["STATUSES", "SteeringResult", "steer", "summarise", "truncation_bound", "horizon_sweep", "SWEEP_SECONDS"]
 
 
 @dataclass(frozen=True)
@@ -572,3 +572,84 @@ def _design_fields(me, fb: FeedbackForm) -> dict:
         out["prestabilising_gain"] = me.gain.as_dict()
     out["feedback_design"] = fb.as_dict()
     return out
+
+
+#: Horizons (seconds) of a steering problem's sweep (:func:`horizon_sweep`; the report's figure).
+SWEEP_SECONDS = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0)
+#: Largest ``T·n·p`` of a sweep's design: its impulse blocks take ``8 T n p`` bytes (160 MB here).
+SWEEP_MAX_WORK = 20_000_000
+
+
+def horizon_sweep(problem: SteeringProblem, seconds=SWEEP_SECONDS, *, max_work: int = SWEEP_MAX_WORK):
+    """Steer ``problem`` over each horizon of ``seconds``: how the verified final error grows with the horizon.
+
+    Each horizon ``T = round(s · sfreq)`` is a full :func:`steer` of the same
+    networks and states, verified in double-double as always: the open-loop
+    input's final error and, where the original network needs one, the
+    feedback law's (``u_k = u[k] − L[k](x[k] − x_nominal[k])``, or the memory
+    law).  A horizon whose design would exceed ``max_work`` (``T·n·p``) is a
+    row with status ``"skipped"`` and the reason; one whose design fails is a
+    row with status ``"failed"`` and its message.  Nothing is dropped.
+
+    Parameters
+    ----------
+    problem : SteeringProblem
+        With ``sfreq`` (horizons in seconds need the sampling rate).
+    seconds : sequence of float
+    max_work : int
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per horizon: ``horizon_seconds``, ``horizon`` (steps), ``status``,
+        ``final_error_relative`` (open loop; NaN when not designed), ``verdict``,
+        ``feedback_status`` (None without a law), ``feedback_final_error_relative``,
+        ``design`` (the algorithm chosen) and ``note``.
+
+    Examples
+    --------
+    >>> from ecogsteer.core.model import DTLFON
+    >>> net = DTLFON([0.5, 0.3], [[-0.2, 0.05], [0.0, -0.3]])
+    >>> pr = SteeringProblem(net, net, x0=[1.0, 0.0], xd=[0.0, 1.0], horizon=10, sfreq=100.0)
+    >>> sw = horizon_sweep(pr, (0.1, 0.5))
+    >>> sw["horizon"].tolist(), sw["status"].tolist()
+    ([10, 50], ['ok', 'ok'])
+    """
+    import dataclasses
+
+    import pandas as pd
+
+    from ..errors import EcogsteerError
+
+    if not problem.sfreq:
+        raise ValueError(f"horizon_sweep: problem {problem.name!r} has no sampling rate (sfreq), so its "
+                         "horizons cannot be given in seconds")
+    n, p = problem.network.n, problem.network.p
+    rows = []
+    for s in seconds:
+        T = max(1, int(round(float(s) * problem.sfreq)))
+        row = {"horizon_seconds": float(s), "horizon": T, "status": None, "final_error_relative": np.nan,
+               "verdict": None, "feedback_status": None, "feedback_final_error_relative": np.nan, "design": None,
+               "note": ""}
+        if T * n * p > max_work:
+            row.update(status="skipped", note=f"T·n·p = {T * n * p:.3g} is above the sweep's budget {max_work:.3g} "
+                                              "(the design's impulse blocks)")
+            rows.append(row)
+            continue
+        try:
+            s_ = steer(dataclasses.replace(problem, horizon=T)).summary
+        except (EcogsteerError, ValueError, MemoryError) as exc:
+            row.update(status="failed", note=str(exc).splitlines()[0][:300])
+            rows.append(row)
+            continue
+        fb = s_.get("feedback") or {}
+        row.update(status=s_["status"], final_error_relative=_nan(s_.get("final_error_relative")),
+                   verdict=(s_.get("verification") or {}).get("verdict"), feedback_status=fb.get("status"),
+                   feedback_final_error_relative=_nan(fb.get("final_error_relative")),
+                   design=s_.get("design_algorithm"))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _nan(v):
+    return np.nan if v is None else float(v)

@@ -665,7 +665,7 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
     (more than one ``[[recordings]]``) without ``fail_fast``, a recording that fails is a row of
     ``run["failures"]`` and leaves nothing staged; the others go on.
     """
-    from ..core.design import steer
+    from ..core.design import horizon_sweep, steer
     from ..io.results import write_steering
     from ..viz import rerun as rrv
 
@@ -801,6 +801,8 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
                     result = steer(problem)
                     if rec_name:
                         _note_predictability(result, selected[rec_name]["ictal" if _spec.reverse else "pre"])
+                    if _spec.sweep:
+                        result.summary["horizon_sweep"] = _sweep_rows(horizon_sweep(problem))
                     folder = stage_dir if single else confine(stage_dir, name)
                     files = write_steering(folder, result)
                     run["steering"][name] = {k: result.summary[k] for k in (
@@ -921,6 +923,12 @@ def _control_one(p: Pipeline, name: str, er: dict, stage_dir: Path, run: dict, s
     rrv.log_control(stream, data, root=rrv._root(name), sfreq=analysis.sfreq)
     er["control_analysis"] = analysis  # for the statistics across recordings (dropped with the recording)
     return data
+
+
+def _sweep_rows(table) -> list[dict]:
+    """The rows of a horizon sweep for ``summary.json`` (NaN as null: a horizon that was not designed)."""
+    return [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in r.items()}
+            for r in table.to_dict("records")]
 
 
 def _cohort_onset_zone(p: Pipeline, est_results: dict, stage_dir: Path, run: dict) -> dict:

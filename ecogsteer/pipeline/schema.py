@@ -74,6 +74,7 @@ is optional and has defaults::
     source = "selected"        # "selected" | "paper:toy" | "paper:hup64" | "topology:<kind>" | "inline"
     reverse = false            # steer ictal -> pre-ictal instead
     horizon_seconds = 1.0      # default for "selected": 1 s (T = round(1 s x sampling rate)); or horizon = 400 (steps)
+    sweep = false              # also steer over 0.1 … 10 s: the report's final error against the horizon
     memory = "full"
     method = "min-energy"      # or "qp" with [steer.constraints]
     x0 = "pre"                 # "pre"/"ictal": last sample of that window (µV); "zeros"; or a list
@@ -444,6 +445,7 @@ class SteerSpec:
     reverse: bool = False
     horizon: int | None = None
     horizon_seconds: float | None = None
+    sweep: bool = False
     memory: object = "full"
     method: str = "min-energy"
     x0: object = None
@@ -487,6 +489,10 @@ class SteerSpec:
             if self.source.split(":", 1)[1] not in KINDS:
                 raise PipelineError(f"{w}: unknown topology in source {self.source!r} (use {', '.join(KINDS)})")
         check_bool(self.reverse, f"{w}: reverse", PipelineError)
+        check_bool(self.sweep, f"{w}: sweep", PipelineError)
+        if self.sweep and self.source != "selected":
+            raise PipelineError(f'{w}: sweep (horizons of 0.1 to 10 s) needs the sampling rate of a recording '
+                                f'(source = "selected"), not source = {show(self.source)}')
         if self.horizon is not None:
             _check_type(w, "horizon", self.horizon, (int,), "a positive integer")
             if self.horizon < 1:

@@ -34,7 +34,7 @@ from ..atomic import atomic_write_bytes
 from . import as_array, as_names
 
 __all__ = [
-    "plot_control_electrodes", "plot_onset_zone_forest", "plot_energy_vs_k", "plot_control_energy_curve", "plot_predictability",
+    "plot_control_electrodes", "plot_onset_zone_forest", "plot_horizon_sweep", "plot_energy_vs_k", "plot_control_energy_curve", "plot_predictability",
     "plot_amplification",
     "OKABE_ITO",
     "plot_alpha_timecourse",
@@ -654,6 +654,65 @@ def plot_onset_zone_forest(stats) -> Figure:
         _style(ax)
     fig.suptitle("Onset zone vs other electrodes, per recording (exploratory; p: labels permuted within each "
                  "recording)", fontsize="medium")
+    return fig
+
+
+def plot_horizon_sweep(sweep, tolerance: float, predictability_seconds=None) -> Figure:
+    """Verified final error of a steering problem against its horizon, open loop and with feedback.
+
+    ``sweep`` holds the rows of :func:`ecogsteer.core.design.horizon_sweep`
+    (a DataFrame or a list of dicts): per horizon (s) the relative final error
+    of the open-loop input and of the feedback law, each verified in
+    double-double.  The tolerance is dashed, the model's predictability
+    horizon dotted (when given).  Horizons that were skipped or whose design
+    failed are marked along the bottom with their status, never left out.
+
+    Examples
+    --------
+    >>> rows = [{"horizon_seconds": 0.1, "status": "ok", "final_error_relative": 1e-15,
+    ...          "feedback_final_error_relative": None}, {"horizon_seconds": 1.0, "status": "skipped",
+    ...          "final_error_relative": None, "feedback_final_error_relative": None}]
+    >>> fig = plot_horizon_sweep(rows, 1e-8, predictability_seconds=0.05)
+    >>> fig.axes[0].get_yscale()
+    'log'
+    """
+    rows = sweep.to_dict("records") if hasattr(sweep, "to_dict") else [dict(r) for r in sweep]
+    if not rows:
+        raise ValueError("plot_horizon_sweep needs at least one horizon")
+
+    def col(key):
+        return np.array([np.nan if r.get(key) is None else float(r[key]) for r in rows])
+
+    s = col("horizon_seconds")
+    if not np.all(np.isfinite(s) & (s > 0)):
+        raise ValueError("plot_horizon_sweep: horizon_seconds must be positive numbers")
+    ol, fb = col("final_error_relative"), col("feedback_final_error_relative")
+    fig = _figure(7.5, 4.2)
+    ax = fig.subplots()
+    floor = np.finfo(float).tiny
+    for y, label, color, marker in ((ol, "open-loop u", _BLUE, "o"), (fb, "with the feedback law", OKABE_ITO[5], "s")):
+        ok = np.isfinite(y)
+        if ok.any():
+            ax.plot(s[ok], np.maximum(y[ok], floor), marker=marker, color=color, linewidth=1.5, label=label)
+    ax.axhline(float(tolerance), color="0.3", linestyle="--", linewidth=1.0, label=f"tolerance {tolerance:g}")
+    if predictability_seconds is not None:
+        ax.axvline(float(predictability_seconds), color=OKABE_ITO[3], linestyle=":", linewidth=1.6,
+                   label=f"predictability horizon {float(predictability_seconds):.3g} s")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    missing = [(x, r["status"]) for x, r, y in zip(s, rows, ol) if not np.isfinite(y)]
+    if missing:
+        lo = ax.get_ylim()[0]
+        for x, st in missing:
+            ax.plot([x], [lo], marker="x", color="0.35", linestyle="none", clip_on=False)
+            ax.annotate(str(st), (x, lo), textcoords="offset points", xytext=(0, 6), ha="center",
+                        fontsize="small", color="0.35")
+    ax.set_xlabel("horizon (s)")
+    ax.set_ylabel("verified ‖x[T] − x_d‖ / max(‖x_d‖, ‖x_0‖)")
+    ax.set_title("Final error against the horizon (each point a full design, verified in double-double)",
+                 fontsize="medium")
+    ax.legend(fontsize="small", frameon=False)
+    _style(ax)
     return fig
 
 

@@ -39,7 +39,7 @@ from .figures import (HEATMAP_CHANNELS, PNG_SIGNATURE, figure_to_png_bytes, plot
                           plot_amplification, plot_channel_heatmap, plot_cohort_changes, plot_model_heatmaps,
                           plot_quality_flags, plot_raw_traces, plot_sensitivity, plot_stability, plot_steering,
                           plot_control_electrodes, plot_control_energy_curve, plot_energy_vs_k, plot_predictability,
-                          plot_onset_zone_forest)
+                          plot_onset_zone_forest, plot_horizon_sweep)
 
 __all__ = ["RECORDING_FIELDS", "STATUS_TEXT", "build_report", "html_to_pdf", "find_chromium"]
 
@@ -1165,6 +1165,17 @@ def _steering_extras(sec: dict, item: Mapping, fit: dict | None) -> dict:
     if unit:
         sec["figure"] = dict(sec["figure"], caption=sec["figure"]["caption"] + f" States and inputs in {unit}"
                              + (f"; one step = {float(dt) * 1e3:.4g} ms." if dt else "."))
+    sweep = (item.get("summary") or {}).get("horizon_sweep")
+    if sweep:
+        summ = item.get("summary") or {}
+        ph = summ.get("predictability_horizon_seconds")
+        sec["sweep_figure"] = _figure(
+            plot_horizon_sweep(sweep, float(summ.get("tolerance", 1e-8)), ph),
+            "The same problem steered over horizons of 0.1 to 10 s: the verified final error of the open-loop "
+            "input and, where the original network needs one, of the feedback law"
+            + (f"; dotted: the {ph:.3g} s up to which the original network's model predicts the recording "
+               "better than persistence and the uncoupled model" if ph is not None else "")
+            + ". Horizons skipped (too large for the sweep's budget) or failed are marked at the bottom.")
     sec["recording"] = item.get("recording")
     return sec
 

@@ -73,7 +73,9 @@ def cli_steer(say, runs=3):
     DIR`` (start-up, imports, reading, design, verification, writing).  The
     baseline is the design by the straightforward recursion of Theorem 4
     (:func:`bench_steering.baseline_blocks`, then the same solve), in this
-    process, with its imports already paid: the ratio is conservative.  Also
+    process, with its imports already paid and one BLAS thread (its fastest
+    setting: with two, its many small products contend): the ratio is
+    conservative.  Also
     timed: the same process on the problem written inline (numbers as TOML
     text), ``steer`` in-process, the start-up on a missing file and the bare
     ``python -c pass``.
@@ -118,8 +120,9 @@ def cli_steer(say, runs=3):
         steer(pr)  # warm-up: Numba loads the cached kernels once per process
         t_in = np.array([best_of(lambda: steer(pr), repeat=1, warmup=0)[0] for _ in range(runs)])
         loop = net.loop()
-        t_base = np.array([best_of(lambda: min_energy_input(loop, x0, xd, T, H=baseline_blocks(net, T)),
-                                   repeat=1, warmup=0)[0] for _ in range(2)])
+        with threadpool_limits(1):  # the recursion's fastest setting here (many small products: threads only
+            t_base = np.array([best_of(lambda: min_energy_input(loop, x0, xd, T, H=baseline_blocks(net, T)),
+                                       repeat=1, warmup=0)[0] for _ in range(2)])  # contend), as bench_steering
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
     ratio = float(np.median(t_base) / np.median(t_cli))
@@ -135,7 +138,8 @@ def cli_steer(say, runs=3):
             f"median of {runs} (min {t_cli.min():.2f}, max {t_cli.max():.2f} s) after one warm-up run, arrays in "
             f"problem.npz; inline TOML {np.median(t_inline):.2f} s (min {t_inline.min():.2f}, max "
             f"{t_inline.max():.2f}); steer() in-process {np.median(t_in):.2f} s; baseline: the recursion and the "
-            f"same solve in this process, min {t_base.min():.2f} max {t_base.max():.2f} s; default threads; "
+            f"same solve in this process, 1 BLAS thread, min {t_base.min():.2f} max {t_base.max():.2f} s; steer with "
+            f"default threads; "
             f"load average {load:.1f}"),
         Row("ecogsteer steer start-up, missing problem file", None, float(np.median(t_missing)), "≤ 0.15 s",
             float(np.median(t_missing)) <= 0.15,

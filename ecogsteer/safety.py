@@ -428,13 +428,18 @@ def steering_memory(n: int, p: int, horizon: int, method: str = "min-energy") ->
     trajectories dominate: ``8 T (4 n² + 4 n p + 16 n + 200)`` bytes, which
     bounds the peaks measured with ``tracemalloc`` (toy n = 3: 25.8 MB at
     T = 16000; HUP64 n = 6: 16.5 MB at T = 4000; n = 15: 46 MB at T = 4000).
-    The QP may condense to a dense ``(T p) × (T p)`` system: ``8 (T p)²``
-    more (HUP64 at T = 1000: 228 MB measured).
+    The QP (issue 21) never forms a ``(T p) × (T p)`` matrix: its condensed form keeps the impulse
+    blocks, the terminal rows and their working copies, and on the matrix-free path the FFT spectra of
+    the blocks (together at most ``12 T n p`` numbers), plus the dense working set of state bounds,
+    which :mod:`ecogsteer.core.qp` caps at ``2²⁵`` numbers (256 MiB; beyond it the matrix-free
+    solver runs).  Measured peaks (``VmHWM``, whole ``steer``) at n = p = 128, T = 1000 with both bounds:
+    see ``benchmarks/results.md``, issue 21.  The lifted Clarabel forms (truncated memory, bounds on
+    ``ũ``, networks that grow by more than 1e16) can need more.
     """
     T, n, p = int(horizon), int(n), int(p)
     total = 8 * T * (4 * n * n + 4 * n * p + 16 * n + 200)
     if method == "qp":
-        total += 8 * (T * p) ** 2
+        total += 8 * 12 * T * n * p + 8 * (1 << 25)
     return int(total)
 
 

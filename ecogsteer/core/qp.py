@@ -55,7 +55,8 @@ class QPResult:
     iterations: int
     solve_time: float
     message: str
-    formulation: str = ""        # "condensed" (interior point), "condensed-clarabel", "sparse" or "full"
+    formulation: str = ""        # "condensed" (interior point), "condensed-matrix-free", "condensed-clarabel", "sparse" or "full"
+    certificate: dict | None = None  # matrix-free path: duality gap, dual bound, double-double checks
 
 
 class _Rows:
@@ -423,7 +424,7 @@ _TERMINAL_GROWTH = 1e4
 _CONDENSED_MAX_GROWTH = 1e16
 
 
-def _terminal_rows(plant, H, x0, xd, T):
+def _terminal_rows(plant, H, x0, xd, T, amp=None):
     """``(E, e, e(·))`` with ``x[T] = x_d ⟺ E u = e``, ``E`` orthonormal rows spanning ``range(C_Tᵀ)``.
 
     For a network that does not grow much, ``E = R⁻ᵀ C_T`` with ``R`` the
@@ -459,7 +460,8 @@ def _terminal_rows(plant, H, x0, xd, T):
     n, p = plant.n, plant.p
     N = T * p
     eps = np.finfo(float).eps
-    amp = float(np.max(amplification(plant, T)[0]))
+    if amp is None:
+        amp = float(np.max(amplification(plant, T)[0]))
     if amp > _CONDENSED_MAX_GROWTH:
         return "too unstable"
     if amp > _TERMINAL_GROWTH and len(plant.terms) == 1:
@@ -510,7 +512,7 @@ def _terminal_rows(plant, H, x0, xd, T):
     return E, (Vt[:r] @ b) / S[:r], lambda m: (Vt[:r] @ m) / S[:r]
 
 
-def _solve_condensed(plant: MemoryLoop, x0, xd, T, u_max, x_max, verbose):
+def _solve_condensed(plant: MemoryLoop, x0, xd, T, u_max, x_max, verbose, matrix_free="auto"):
     """The ``(x, u)`` QP condensed on ``u`` and solved by :func:`_interior_point` (issue 9).
 
     Same problem as :func:`_solve_condensed_clarabel` — ``min Σ‖u‖²`` with
@@ -529,7 +531,13 @@ def _solve_condensed(plant: MemoryLoop, x0, xd, T, u_max, x_max, verbose):
       each round's solution the exact minimiser of a relaxation); rows already
       in the working set that the trajectory still violates (rounding of an
       unstable network) are tightened by the violation;
-    * ``x[T]`` is put on ``x_d`` by :func:`_polish_terminal`.
+    * ``x[T]`` is put on ``x_d`` by :func:`_polish_terminal`;
+    * dispatch (issue 21): when the state bounds of the working set would exceed
+      :data:`_DENSE_MAX_ENTRIES` stored numbers or :data:`_DENSE_MAX_WORK` multiply-adds per
+      iteration (``m T p`` and ``m² T p`` for ``m`` dense rows), and the network grows by at most
+      :data:`_TERMINAL_GROWTH` over the horizon, the problem goes to the matrix-free solver
+      (:func:`ecogsteer.core.qp_matrix_free.solve_matrix_free`), warm-started with the terminal
+      multipliers of the last round.  ``matrix_free="always"`` takes it at once (with ``x_max``).
 
     The returned ``u`` and its trajectory ``x`` form a consistent nominal pair
     (each step exact to rounding) with ``x[T] = x_d``: on an unstable network
@@ -541,10 +549,21 @@ def _solve_condensed(plant: MemoryLoop, x0, xd, T, u_max, x_max, verbose):
     """
 
     with blas_limit(1):   # small products and one-off BLAS-3: one thread
-        return _solve_condensed_work(plant, x0, xd, T, u_max, x_max, verbose)
+        return _solve_condensed_work(plant, x0, xd, T, u_max, x_max, verbose, matrix_free)
 
 
-def _solve_condensed_work(plant, x0, xd, T, u_max, x_max, verbose):
+#: The dense working set of state bounds stays below this many stored numbers (rows × T p, 256 MB) …
+_DENSE_MAX_ENTRIES = 1 << 25
+#: … and this many multiply-adds per interior-point iteration (m² T p; ~0.3 s on one core);
+#: beyond either, a network that grows by at most _TERMINAL_GROWTH goes to the matrix-free solver.
+_DENSE_MAX_WORK = 2e9
+
+
+def _dense_too_big(m, N):
+    return m * N > _DENSE_MAX_ENTRIES or float(m) * m * N > _DENSE_MAX_WORK
+
+
+def _solve_condensed_work(plant, x0, xd, T, u_max, x_max, verbose, matrix_free="auto"):
     import time as _time
 
     t0 = _time.perf_counter()
@@ -554,12 +573,21 @@ def _solve_condensed_work(plant, x0, xd, T, u_max, x_max, verbose):
     if x_max is not None and (np.abs(x0).max() > x_max or np.abs(xd).max() > x_max):
         return "infeasible", None, 0, 0.0
     N = T * p
-    terminal = _terminal_rows(plant, H, x0, xd, T)
+    from .verify import amplification
+
+    amp = float(np.max(amplification(plant, T)[0]))
+    terminal = _terminal_rows(plant, H, x0, xd, T, amp=amp)
     if terminal is None:
         return "infeasible", None, 0, _time.perf_counter() - t0
     if isinstance(terminal, str):
         return None
     E, e, to_e = terminal
+    free_ok = x_max is not None and amp <= _TERMINAL_GROWTH
+    if matrix_free == "always":
+        if not free_ok:
+            raise ValueError("the matrix-free QP needs x_max and a network that grows by at most "
+                             f"{_TERMINAL_GROWTH:g} over the horizon (it grows by {amp:.3g})")
+        return _matrix_free(plant, x0, xd, T, u_max, x_max, terminal, H, None, t0, verbose)
 
     def rows(ks, idx):
         # dense rows of x_i[k] − x_free_i[k] in u: block j is H_{k−1−j}[i, :]
@@ -594,6 +622,16 @@ def _solve_condensed_work(plant, x0, xd, T, u_max, x_max, verbose):
         if not np.any(over):
             break
         seen = {(k, i): q for q, (k, i) in enumerate(zip(work_k, work_i))}
+        grown = len(work_k) + sum((k + 1, i) not in seen for k, i in zip(*np.nonzero(over)))
+        if free_ok and _dense_too_big(grown, N):
+            # the dense rows would be too many: hand over, warm-started with the terminal multipliers
+            # of this round (stationarity on the free inputs: Eᵀν = −2u there)
+            free = np.ones(N, bool) if u_max is None else np.abs(u.ravel()) < u_max
+            nu0 = -2.0 * (E @ np.where(free, u.ravel(), 0.0))
+            if verbose:
+                print(f"working set of {grown} state bounds: matrix-free solver")
+            return _matrix_free(plant, x0, xd, T, u_max, x_max, terminal, H, nu0, t0, verbose,
+                                iterations, f"{grown} state bounds of the dense working set")
         for k, i in zip(*np.nonzero(over)):
             if (k + 1, i) in seen:                     # rounding of the rows: tighten
                 work_h[seen[(k + 1, i)]] -= abs(x[k + 1, i]) - x_max
@@ -605,6 +643,21 @@ def _solve_condensed_work(plant, x0, xd, T, u_max, x_max, verbose):
     else:
         return None
     return "solved", u, iterations, _time.perf_counter() - t0, x
+
+
+def _matrix_free(plant, x0, xd, T, u_max, x_max, terminal, H, nu0, t0, verbose, iterations=0, why=""):
+    """Run :func:`ecogsteer.core.qp_matrix_free.solve_matrix_free`; the tuple of :func:`_solve_condensed`."""
+    import time as _time
+
+    from .qp_matrix_free import solve_matrix_free
+
+    r = solve_matrix_free(plant, x0, xd, T, u_max, x_max, terminal, H, nu0=nu0, verbose=verbose)
+    cert = {"status": r.status, "relative_gap": r.gap, "lower_bound": r.lower_bound,
+            "verified_error": r.verified_error, "bound_excess": r.bound_excess,
+            "iterations": r.iterations, "dense_rounds_iterations": iterations,
+            "reason": why or "formulation='matrix-free'"}
+    info = {"formulation": "condensed-matrix-free", "message": r.message, "certificate": cert}
+    return r.status, r.u, iterations + r.iterations, _time.perf_counter() - t0, r.x, info
 
 
 def solve_energy_qp(loop: MemoryLoop, x0, xd, horizon: int, *, K, Bp, alpha, alpha_d,
@@ -652,8 +705,9 @@ def solve_energy_qp(loop: MemoryLoop, x0, xd, horizon: int, *, K, Bp, alpha, alp
 
 def _solve(loop, x0, xd, horizon, *, K, Bp, alpha, alpha_d, memory, u_max, u_tilde_max, x_max,
            objective, verbose, formulation="auto"):
-    # formulation: "auto" (fewest variables; condensed on u when possible), "sparse" (fewest
-    # variables, never condensed) or "full" (every variable: the reference)
+    # formulation: "auto" (fewest variables; condensed on u when possible, matrix-free when the dense
+    # state-bound rows would be too many), "matrix-free" (the condensed problem by the matrix-free
+    # solver), "sparse" (fewest variables, never condensed) or "full" (every variable: the reference)
     import clarabel
 
     J = as_memory(memory)
@@ -665,27 +719,40 @@ def _solve(loop, x0, xd, horizon, *, K, Bp, alpha, alpha_d, memory, u_max, u_til
     need_u = objective == "u" or u_max is not None
     need_ut = objective == "u_tilde" or u_tilde_max is not None
     plant = None
-    reduced = formulation in ("auto", "sparse", "condensed-clarabel")
+    reduced = formulation in ("auto", "sparse", "condensed-clarabel", "matrix-free")
     if reduced and not need_ut:
         plant = _plant_loop(loop, K, Bp, alpha, alpha_d, J)
     reduced_ut = reduced and not need_u
-    if plant is not None and formulation in ("auto", "condensed-clarabel"):
-        solver = _solve_condensed if formulation == "auto" else _solve_condensed_clarabel
-        out = solver(plant, x0, xd, T, u_max, x_max, verbose)
+    if formulation == "matrix-free" and plant is None:
+        raise ValueError("formulation='matrix-free' needs the condensed form: full memory and only u in the "
+                         "objective and bounds")
+    if plant is not None and formulation in ("auto", "condensed-clarabel", "matrix-free"):
+        if formulation == "condensed-clarabel":
+            out = _solve_condensed_clarabel(plant, x0, xd, T, u_max, x_max, verbose)
+        else:
+            out = _solve_condensed(plant, x0, xd, T, u_max, x_max, verbose,
+                                   "always" if formulation == "matrix-free" else "auto")
         if out is not None:
             status, u, iterations, solve_time = out[:4]
+            info = out[5] if len(out) > 5 else {}
             if status == "infeasible":
                 return QPResult("infeasible", False, None, None, None, None, iterations, solve_time,
-                                "the constraints admit no solution (Clarabel certified primal "
-                                "infeasibility of a relaxation)")
+                                info.get("message", "the constraints admit no solution (Clarabel certified "
+                                         "primal infeasibility of a relaxation)"),
+                                info.get("formulation", ""), info.get("certificate"))
+            if status not in ("solved", "feasible"):      # "stalled" (matrix-free): nothing shown
+                return QPResult(status, False, None, None, None, None, iterations, solve_time,
+                                info.get("message", f"the QP solver stopped with status {status}"),
+                                info.get("formulation", ""), info.get("certificate"))
             # the condensed interior point returns its trajectory: the float64 simulation of u plus
             # simulated corrections (see _polish_terminal), consistent with the network step by step
             x = out[4] if len(out) > 4 else propagate(plant, x0, u @ plant.B.T)
             how = ("by the condensed interior point" if formulation == "auto" else "by Clarabel")
-            return QPResult("solved", True, u + _law_offset(x, K, Bp, alpha, alpha_d, J, T), u, x,
+            form = info.get("formulation", "condensed" if len(out) > 4 else "condensed-clarabel")
+            return QPResult(status, True, u + _law_offset(x, K, Bp, alpha, alpha_d, J, T), u, x,
                             float(np.sum(u ** 2)), iterations, solve_time,
-                            f"QP solved {how} in {iterations} iterations",
-                            "condensed" if len(out) > 4 else "condensed-clarabel")
+                            info.get("message", f"QP solved {how} in {iterations} iterations"),
+                            form, info.get("certificate"))
     # variable layout
     off = 0
     ut = us = ds = None

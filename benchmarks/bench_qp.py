@@ -14,6 +14,15 @@ verified trajectory and input, and ``x[T]`` — open loop for the stable network
 through the tracking law ``u_k = u[k] − L(x[k] − x_nominal[k])`` around the
 solution's trajectory for the unstable one.
 
+Issue 21 rows (same children; the peak is ``VmHWM`` reset after the problem is built, so it counts
+the solve with what it keeps resident): ``n = p = 128, T = 1000`` with input and state bounds solved
+by the matrix-free path (``formulation="matrix-free"``, :mod:`ecogsteer.core.qp_matrix_free`)
+against the dense condensed interior point of today (``"auto"``) on the issue-9 case above, and a
+case where the state bound binds along whole arcs (``x0``, ``x_d`` at the corners ``±2`` of the
+box ``x_max = 2.002``): ``"auto"`` (which hands over to the matrix-free path) against the dense
+path with its working-set cap lifted, the formulation of before (``"dense-uncapped"``; stopped
+after ``_BASELINE_TIMEOUT`` seconds, the row then says so).
+
 The n = p = 15 row:
 
 Baseline: the previous ecogsteer formulation, every variable of the module
@@ -88,21 +97,52 @@ def run(verbose=True):
             ("unstable32", "energy QP unstable n=p=32, T=200, u bound", 5.0, None),
             ("stable128", "energy QP n=p=128, T=1000, u and x bounds", 30.0, 2048.0)):
         res = {f: _run_child(case, f) for f in ("condensed-clarabel", "auto")}
-        b, e = res["condensed-clarabel"], res["auto"]
-        dobj = abs(e["objective"] - b["objective"]) / abs(b["objective"]) if b.get("objective") else float("nan")
-        say(f"[qp] {label}: today's formulation {b['seconds']:.1f} s, peak {b['peak_mb']:.0f} MB, "
-            f"{b['formulation']}, verified error {b['verified_error']:.1e}, bounds exceeded by "
-            f"{b['bound_excess']:.1e}; condensed interior point {e['seconds']:.2f} s, peak {e['peak_mb']:.0f} MB, "
-            f"verified error {e['verified_error']:.1e}, bounds exceeded by {e['bound_excess']:.1e}; "
-            f"Δobjective {dobj:.1e}; {e['check']}")
-        ok = (e["seconds"] <= target_s and e["verified_error"] <= 1e-8 and e["bound_excess"] <= 1e-9
-              and (target_mb is None or e["peak_mb"] < target_mb))
-        goal = f"≤ {target_s:g} s" + ("" if target_mb is None else ", peak < 2 GB") + ", bounds and x[T] verified"
-        rows.append(Row(label, b["seconds"], e["seconds"], goal, ok,
-                        f"peak RSS {e['peak_mb']:.0f} MB (baseline {b['peak_mb']:.0f} MB); Δobjective {dobj:.1e}; "
-                        f"verified (double-double) x[T] error {e['verified_error']:.1e}, bound excess "
-                        f"{e['bound_excess']:.1e} ({e['check']}); {e['iterations']} interior-point iterations"))
+        rows.append(_row(res["condensed-clarabel"], res["auto"], label, target_s, target_mb, say,
+                         "today's formulation", "condensed interior point"))
+    # issue 21: the matrix-free path
+    for case, label, base in (
+            ("stable128", "energy QP n=p=128, T=1000, u and x bounds, matrix-free", "auto"),
+            ("corners128", "energy QP n=p=128, T=1000, x bound binding on arcs", "dense-uncapped")):
+        new = _run_child(case, "matrix-free" if case == "stable128" else "auto")
+        old = _run_child(case, base, timeout=_BASELINE_TIMEOUT)
+        rows.append(_row(old, new, label, 30.0, 2048.0, say, f"baseline {base}", "matrix-free path"))
     return rows
+
+
+#: The baseline of the arcs case (the dense working set uncapped) is stopped after this many seconds
+#: or when it needs more address space than this (it passed 7.9 GB resident after 10 minutes, on a
+#: shared machine).
+_BASELINE_TIMEOUT = 600
+_BASELINE_ADDRESS_SPACE = 6 * 2 ** 30
+
+
+def _row(b, e, label, target_s, target_mb, say, old_name, new_name):
+    """One :class:`common.Row` from the JSON of two children (``b`` may be a timeout)."""
+    if b.get("timeout"):
+        say(f"[qp] {label}: {old_name} stopped after {b['seconds']:.0f} s ({b.get('why', 'timeout')}); {new_name} "
+            f"{e['seconds']:.2f} s, peak {e['peak_mb']:.0f} MB, {e['formulation']}, verified error "
+            f"{e.get('verified_error', float('nan')):.1e}, bounds exceeded by {e.get('bound_excess', float('nan')):.1e}; "
+            f"{e.get('certificate')}")
+        dobj = float("nan")
+    else:
+        dobj = abs(e["objective"] - b["objective"]) / abs(b["objective"]) if b.get("objective") else float("nan")
+        say(f"[qp] {label}: {old_name} {b['seconds']:.1f} s, peak {b['peak_mb']:.0f} MB, "
+            f"{b['formulation']}, verified error {b['verified_error']:.1e}, bounds exceeded by "
+            f"{b['bound_excess']:.1e}; {new_name} {e['seconds']:.2f} s, peak {e['peak_mb']:.0f} MB, "
+            f"{e['formulation']}, verified error {e['verified_error']:.1e}, bounds exceeded by "
+            f"{e['bound_excess']:.1e}; Δobjective {dobj:.1e}; {e['check']}; {e.get('certificate')}")
+    ok = (e.get("feasible", False) and e["seconds"] <= target_s and e["verified_error"] <= 1e-8
+          and e["bound_excess"] <= 1e-9 and (target_mb is None or e["peak_mb"] < target_mb))
+    goal = f"≤ {target_s:g} s" + ("" if target_mb is None else ", peak < 2 GB") + ", bounds and x[T] verified"
+    cert = e.get("certificate") or {}
+    note = (f"peak RSS {e['peak_mb']:.0f} MB (baseline {b['peak_mb']:.0f} MB); Δobjective {dobj:.1e}; "
+            f"verified (double-double) x[T] error {e['verified_error']:.1e}, bound excess "
+            f"{e['bound_excess']:.1e} ({e['check']}); {e['iterations']} iterations")
+    if cert:
+        note += f"; certified relative gap {cert.get('relative_gap', float('nan')):.1e} ({cert.get('status')})"
+    if b.get("timeout"):
+        note += f"; baseline stopped after {b['seconds']:.0f} s ({b.get('why', 'timeout')})"
+    return Row(label, None if b.get("timeout") else b["seconds"], e["seconds"], goal, ok, note)
 
 
 def _peak_rss_mb():
@@ -110,6 +150,15 @@ def _peak_rss_mb():
         if line.startswith("VmHWM:"):
             return float(line.split()[1]) / 1024
     return float("nan")
+
+
+def _reset_peak_rss():
+    # Linux: writing 5 to clear_refs resets VmHWM to the current RSS (the peak of what follows)
+    try:
+        with open("/proc/self/clear_refs", "w") as fh:
+            fh.write("5")
+    except OSError:
+        pass
 
 
 def qp_case(case):
@@ -130,10 +179,14 @@ def qp_case(case):
     loop = achieved_loop(net, ad, Ad, feas.K)
     law = dict(K=feas.K, Bp=input_projector(net.B)[0], alpha=net.alpha, alpha_d=ad, memory=None,
                u_tilde_max=None, objective="u", verbose=False)
+    if case == "corners128":
+        x0, xd = 2.0 * np.sign(x0), 2.0 * np.sign(xd)
     free = energy._solve(loop, x0, xd, T, u_max=None, x_max=None, **law)
     bounds = {"u_max": 0.8 * float(np.abs(free.u).max()), "x_max": None}
     if case == "stable128":
         bounds["x_max"] = 0.95 * float(np.abs(free.x).max())
+    elif case == "corners128":
+        bounds["x_max"] = 2.002
     return net, loop, x0, xd, T, law, bounds
 
 
@@ -143,12 +196,23 @@ def child(case, formulation):
     from ecogsteer.core.verify import verify
 
     net, loop, x0, xd, T, law, bounds = qp_case(case)
+    if formulation == "dense-uncapped":          # the dense working set without the issue-21 cap
+        import resource
+
+        energy._DENSE_MAX_ENTRIES, energy._DENSE_MAX_WORK, formulation = 1 << 62, float("inf"), "auto"
+        resource.setrlimit(resource.RLIMIT_AS, (_BASELINE_ADDRESS_SPACE, _BASELINE_ADDRESS_SPACE))
+    _reset_peak_rss()
     with threadpool_limits(1):
         t = time.perf_counter()
-        q = energy._solve(loop, x0, xd, T, formulation=formulation, **law, **bounds)
+        try:
+            q = energy._solve(loop, x0, xd, T, formulation=formulation, **law, **bounds)
+        except MemoryError:
+            print(json.dumps({"timeout": True, "seconds": time.perf_counter() - t, "peak_mb": _peak_rss_mb(),
+                              "why": f"out of its {_BASELINE_ADDRESS_SPACE / 2 ** 30:.0f} GiB address space"}))
+            return
         dt = time.perf_counter() - t
     out = {"seconds": dt, "peak_mb": _peak_rss_mb(), "formulation": q.formulation, "feasible": q.feasible,
-           "objective": q.objective, "iterations": q.iterations}
+           "objective": q.objective, "iterations": q.iterations, "certificate": q.certificate}
     gain = stabilising_gain(net.alpha, net.A, net.B)
     if gain.method == "none needed":
         ver, out["check"] = verify(net, x0, q.u, xd), "open loop"
@@ -163,9 +227,13 @@ def child(case, formulation):
     print(json.dumps(out))
 
 
-def _run_child(case, formulation):
-    out = subprocess.run([sys.executable, __file__, "--child", case, formulation], capture_output=True,
-                         text=True, check=True)
+def _run_child(case, formulation, timeout=None):
+    t = time.perf_counter()
+    try:
+        out = subprocess.run([sys.executable, __file__, "--child", case, formulation], capture_output=True,
+                             text=True, check=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        return {"timeout": True, "seconds": time.perf_counter() - t, "peak_mb": float("nan")}
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 

@@ -8,27 +8,33 @@ The condensed problem of :mod:`ecogsteer.core.qp` (Sec. III-E, errata 7), on the
 with ``(G u)[k] = Σ_{j<k} G_{k−1−j} B u[j]`` (Theorem 4; ``G_k`` the block-Toeplitz transition
 matrices).  The dense path of :mod:`ecogsteer.core.qp` keeps every state bound it adds as a dense row
 of ``T p`` numbers and factors their ``m × m`` Schur complement, ``O(m T p)`` memory and ``O(m² T p)``
-work per iteration; here no row of ``G`` is formed.  ``G v`` is one float64 simulation of the network
-(:func:`~ecogsteer.core.model.propagate`, the FFT / far-field engine) and ``Gᵀ y`` one simulation of
-the transposed network backwards in time: its transition matrices are ``G_kᵀ``, because the memory
-is diagonal across channels and ``G(z) = (z I − Ã(z))⁻¹`` is a two-sided inverse.
+work per iteration; here no row of ``G`` is formed.  ``G v`` and ``Gᵀ y`` are FFT convolutions with
+the spectra of the impulse blocks ``H_k = G_k B`` (:func:`network_operators`), and the terminal rows
+``E = Te C_T`` are applied through the last state of ``G v`` (``C_T v = (G v)[T]``).
 
-Algorithm: accelerated proximal gradient (FISTA with gradient restart) on the Lagrange dual of the
-state bounds and the terminal rows, the input box kept in the inner problem.  For multipliers
-``λ`` of the states ``x[1 … T−1]`` and ``ν`` of the orthonormal terminal rows ``E u = e``
-(:func:`ecogsteer.core.qp._terminal_rows`), with ``g = Gᵀλ + Eᵀν``:
+Algorithm
+---------
+1. Dual ascent.  The Lagrange dual of the state bounds and the terminal rows, the input box kept in
+   the inner problem.  For multipliers ``λ`` of the states ``x[1 … T−1]`` and ``ν`` of the
+   orthonormal terminal rows ``E u = e`` (:func:`ecogsteer.core.qp._terminal_rows`), with
+   ``g = Gᵀλ + Eᵀν``:
 
-    u(λ, ν) = clip(−g/2, −u_max, u_max),
-    d(λ, ν) = ‖u‖² + gᵀu + λᵀ x_free − x_max ‖λ‖₁ − νᵀ e      (the dual function, concave),
+       u(λ, ν) = clip(−g/2, −u_max, u_max),
+       d(λ, ν) = ‖u‖² + gᵀu + λᵀ x_free − x_max ‖λ‖₁ − νᵀ e      (concave),
 
-and ``∇_λ = x(u)``, ``∇_ν = E u − e``; the prox of ``x_max ‖λ‖₁`` is soft thresholding.  The step
-is scaled per block (``1/‖G‖²`` for ``λ``, from a power iteration, ``1`` for ``ν``), so the ascent
-is 1-smooth in that metric.  One iteration costs one forward and one backward simulation
-(about 50 ms at ``n = p = 128, T = 1000``) and ``O(T n)`` memory.
+   ``∇_λ d = x(u)``, ``∇_ν d = E u − e``; the prox of ``x_max ‖λ‖₁`` is soft thresholding.  FISTA
+   (Beck & Teboulle 2009) with the gradient restart of O'Donoghue & Candès (2015), in the Jacobi
+   metric of the squared row norms of ``G`` scaled by a power iteration so that the ascent is
+   1-smooth.  One iteration is one product with ``G`` and one with ``Gᵀ`` (about 40–70 ms at
+   ``n = p = 128, T = 1000`` on this machine) and ``O(T (n + p))`` memory.
+2. Active-set steps.  From the signs of ``λ`` and the clipped inputs, primal–dual active-set
+   steps (Hintermüller, Ito & Kunisch 2002) solve the equality-constrained QP of the current sets by
+   CG (one product with ``G`` and one with ``Gᵀ`` per CG step) and update the sets; unchanged sets
+   are a KKT point.  Tried at iteration :data:`_PDAS_FIRST`, then at doubling counts.
 
 Termination certificate
 -----------------------
-Every :data:`_CHECK_EVERY` iterations the input ``u(λ, ν)`` is made feasible — the terminal rows by
+Every :data:`_CHECK_EVERY` iterations, and after active-set steps, the input ``u(λ, ν)`` is made feasible — the terminal rows by
 :func:`ecogsteer.core.qp._polish_terminal` on the inputs off their bounds (the dual runs with the
 state bound tightened by :data:`_TIGHTEN`, so that this small correction keeps ``|x| <= x_max``) —
 and the answer is accepted when
@@ -64,15 +70,15 @@ _CHECK_EVERY = 10
 #: Power iterations for ‖G‖ (started from a seeded random input); the step keeps a 10 % margin.
 _POWER_ITERATIONS = 12
 _POWER_MARGIN = 1.1
-#: Iterations before the solver stops with what it has shown (about 10 s per 100 at n = p = 128, T = 1000).
+#: Iterations before the solver stops with what it has shown (4–7 s per 100 at n = p = 128, T = 1000).
 _MAX_ITER = 2000
-_JACOBI = True
 #: Active-set completion: first tried at this iteration, then at doubling counts; at most this many
-#: set updates per try, CG steps per update and CG relative residual.
+#: set updates per try and CG steps per update; CG relative residual once the sets settle, and before.
 _PDAS_FIRST = 20
 _PDAS_STEPS = 6
 _PDAS_CG = 300
 _PDAS_RTOL = 1e-12
+_PDAS_RTOL_LOOSE = 1e-5
 
 
 @dataclass(frozen=True)
@@ -80,7 +86,8 @@ class MatrixFreeResult:
     """Outcome of :func:`solve_matrix_free`.
 
     ``status``: ``"solved"`` (gap certified, bounds and ``x[T]`` verified in double-double),
-    ``"infeasible"`` (certified by the dual bound), ``"stalled"`` (neither, within ``max_iter``).
+    ``"feasible"`` (bounds and ``x[T]`` verified, the gap above ``gap_tol`` when the iterations ran
+    out), ``"infeasible"`` (certified by the dual bound) or ``"stalled"`` (nothing shown).
     """
 
     status: str
@@ -188,8 +195,6 @@ def solve_matrix_free(plant: MemoryLoop, x0, xd, T: int, u_max, x_max, terminal,
     # Jacobi metric for λ: the squared norms of the rows of G, ‖g_(k,i)‖² = Σ_{t<k} ‖H_t[i, :]‖², and the
     # scale that makes the ascent 1-smooth in it, ‖P^½ G‖², by power iteration on Gᵀ P G (seeded)
     P = 1.0 / np.maximum(np.cumsum(np.einsum("tij,tij->ti", H, H), axis=0)[: T - 1], 1e-300)
-    if not _JACOBI:
-        P[:] = 1.0
     v = np.random.default_rng(0).normal(size=(T, p))
     zero_nu = np.zeros(Te.shape[0])
     sig2 = 0.0
@@ -258,6 +263,7 @@ def solve_matrix_free(plant: MemoryLoop, x0, xd, T: int, u_max, x_max, terminal,
         sA = np.sign(lam)
         u = box(-0.5 * g)
         sB = np.zeros((T, p)) if U is None else np.where(u >= U, 1.0, np.where(u <= -U, -1.0, 0.0))
+        rtol = _PDAS_RTOL_LOOSE             # loose while the sets move, tight once they settle
         for _ in range(_PDAS_STEPS):
             A, F = sA != 0, sB == 0
             kA = int(A.sum())
@@ -265,7 +271,7 @@ def solve_matrix_free(plant: MemoryLoop, x0, xd, T: int, u_max, x_max, terminal,
             xB = forward(uB)
             r = np.concatenate([(xfs + xB[: T - 1] - sA * Xt)[A], Te @ (xB[T - 1] - b)])
 
-            def op(yv):
+            def op(yv, A=A, F=F, kA=kA):
                 ll = np.zeros((T - 1, n))
                 ll[A] = yv[:kA]
                 xv = forward(np.where(F, 0.5 * dual_input(ll, yv[kA:]), 0.0))
@@ -273,11 +279,14 @@ def solve_matrix_free(plant: MemoryLoop, x0, xd, T: int, u_max, x_max, terminal,
 
             steps = [0]
 
-            def count(_):
+            def count(_, steps=steps):
                 steps[0] += 1
 
+            # Jacobi preconditioner: ½ ‖g_(k,i)‖² for a state row (all inputs counted), ½ for a terminal row
+            jac = np.concatenate([2.0 * P[A], np.full(nu.size, 2.0)])
             y, _ = cg(LinearOperator((r.size, r.size), matvec=op, dtype=float), r,
-                      x0=np.concatenate([lam[A], nu]), rtol=_PDAS_RTOL, maxiter=_PDAS_CG, callback=count)
+                      x0=np.concatenate([lam[A], nu]), rtol=rtol, maxiter=_PDAS_CG, callback=count,
+                      M=LinearOperator((r.size, r.size), matvec=lambda v, jac=jac: jac * v, dtype=float))
             cg_steps[0] += steps[0]
             lam = np.zeros((T - 1, n))
             lam[A] = y[:kA]
@@ -296,7 +305,9 @@ def solve_matrix_free(plant: MemoryLoop, x0, xd, T: int, u_max, x_max, terminal,
                 print(f"  active set: {kA} states, {int((~F).sum())} inputs, {steps[0]} CG steps; changes "
                       f"{int((nA != sA).sum())} states, {int((nB != sB).sum())} inputs")
             if np.array_equal(nA, sA) and np.array_equal(nB, sB):
-                return lam, nu, g
+                if rtol <= _PDAS_RTOL:
+                    return lam, nu, g
+                rtol = _PDAS_RTOL                 # settled: solve the same sets accurately
             sA, sB = nA, nB
         return None
 

@@ -34,7 +34,7 @@ def bounded_problem(n, T, seed, u_frac=0.9, x_max=2.002):
     law = dict(K=feas.K, Bp=input_projector(net.B)[0], alpha=net.alpha, alpha_d=ad, memory=None,
                u_tilde_max=None, objective="u", verbose=False)
     free = energy._solve(loop, x0, xd, T, u_max=None, x_max=None, **law)
-    bounds = dict(u_max=u_frac * float(np.abs(free.u).max()), x_max=x_max)
+    bounds = dict(u_max=None if u_frac is None else u_frac * float(np.abs(free.u).max()), x_max=x_max)
     return net, ad, Ad, loop, x0, xd, law, bounds
 
 
@@ -53,7 +53,8 @@ def test_products_with_G_and_its_transpose_match_the_reachability_blocks():
     assert np.vdot(x, y) == pytest.approx(np.vdot(u, adjoint(y)), rel=1e-12)
 
 
-@pytest.mark.parametrize("n, T, seed, u_frac", [(6, 60, 7, 0.8), (8, 50, 2, 0.8), (4, 40, 3, 0.8), (8, 60, 4, 0.9)])
+@pytest.mark.parametrize("n, T, seed, u_frac", [(6, 60, 7, 0.8), (8, 50, 2, 0.8), (4, 40, 3, 0.8), (8, 60, 4, 0.9),
+                                                  (6, 60, 7, None)])
 def test_matrix_free_matches_clarabel_with_both_bounds_binding(n, T, seed, u_frac):
     net, ad, Ad, loop, x0, xd, law, b = bounded_problem(n, T, seed, u_frac)
     ref = energy._solve(loop, x0, xd, T, formulation="full", **law, **b)
@@ -61,7 +62,7 @@ def test_matrix_free_matches_clarabel_with_both_bounds_binding(n, T, seed, u_fra
     assert ref.feasible and mf.feasible and mf.status == "solved" and mf.formulation == "condensed-matrix-free"
     # both bounds bind at the reference solution (the test exercises the state bounds)
     assert np.sum(np.abs(ref.x[1:T]) >= b["x_max"] * (1 - 1e-6)) >= 1
-    assert np.sum(np.abs(ref.u) >= b["u_max"] * (1 - 1e-6)) >= 1
+    assert u_frac is None or np.sum(np.abs(ref.u) >= b["u_max"] * (1 - 1e-6)) >= 1
     # stated tolerance: objective to 1e-7 (Clarabel's own accuracy is ~1e-8), u to 1e-5 of its peak
     assert mf.objective == pytest.approx(ref.objective, rel=1e-7)
     assert np.abs(mf.u - ref.u).max() <= 1e-5 * np.abs(ref.u).max()
@@ -72,7 +73,7 @@ def test_matrix_free_matches_clarabel_with_both_bounds_binding(n, T, seed, u_fra
     assert c["lower_bound"] <= ref.objective * (1 + 1e-8)
     assert c["verified_error"] <= 1e-8 and c["bound_excess"] <= 0.0
     # and on their own: bounds exactly, terminal state by a float64 and a long-double simulation
-    assert np.abs(mf.u).max() <= b["u_max"]
+    assert u_frac is None or np.abs(mf.u).max() <= b["u_max"]
     x = propagate(net.loop(), x0, mf.u @ net.B.T)
     assert np.abs(x[1:T]).max() <= b["x_max"] * (1 + 1e-12)
     assert np.linalg.norm(x[T] - xd) <= 1e-9 * np.linalg.norm(xd)
@@ -119,3 +120,20 @@ def test_the_qp_at_scale_is_not_refused_by_the_memory_estimate():
     est = steering_memory(128, 128, 1000, "qp")
     assert est < 4 * 2 ** 30                       # was 8 (T p)² ≈ 122 GiB
     assert est > steering_memory(128, 128, 1000)    # the QP's own arrays are counted
+
+
+def test_an_unfinished_solve_says_what_it_showed(monkeypatch):
+    from ecogsteer.core import qp_matrix_free as mf
+
+    net, ad, Ad, loop, x0, xd, law, b = bounded_problem(8, 50, 2, u_frac=0.8)
+    plant = energy._plant_loop(loop, law["K"], law["Bp"], law["alpha"], law["alpha_d"], None)
+    H = propagate(plant, plant.B, horizon=49)
+    terminal = energy._terminal_rows(plant, H, x0, xd, 50)
+    monkeypatch.setattr(mf, "_PDAS_FIRST", 10 ** 9)                  # dual ascent only
+    r = mf.solve_matrix_free(plant, x0, xd, 50, b["u_max"], b["x_max"], terminal, H, max_iter=10)
+    assert r.status in ("feasible", "stalled") and r.iterations == 10
+    assert "stopped" in r.message or "no feasible point" in r.message
+    if r.status == "stalled":
+        assert r.u is None
+    else:                                  # a verified feasible point with an honest gap
+        assert r.gap > mf._GAP_TOL and r.bound_excess <= 0 and r.verified_error <= 1e-8

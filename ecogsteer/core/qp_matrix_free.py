@@ -75,7 +75,7 @@ _MAX_ITER = 2000
 #: Active-set completion: first tried at this iteration, then at doubling counts; at most this many
 #: set updates per try and CG steps per update; CG relative residual once the sets settle, and before.
 _PDAS_FIRST = 20
-_PDAS_STEPS = 6
+_PDAS_STEPS = 10
 _PDAS_CG = 300
 _PDAS_RTOL = 1e-12
 _PDAS_RTOL_LOOSE = 1e-5
@@ -257,6 +257,8 @@ def solve_matrix_free(plant: MemoryLoop, x0, xd, T: int, u_max, x_max, terminal,
         terminal rows: solved by CG, one product with ``G`` and one with ``Gᵀ`` per step.  The sets
         are then updated by the rule of Hintermüller, Ito & Kunisch (2002): drop the rows whose
         multiplier has the wrong sign, add the bounds that are violated; unchanged sets mean KKT.
+        The try is abandoned when an update changes more than the one before (the dual iterate was
+        too far for the sets to settle).
         """
         from scipy.sparse.linalg import LinearOperator, cg
 
@@ -264,6 +266,7 @@ def solve_matrix_free(plant: MemoryLoop, x0, xd, T: int, u_max, x_max, terminal,
         u = box(-0.5 * g)
         sB = np.zeros((T, p)) if U is None else np.where(u >= U, 1.0, np.where(u <= -U, -1.0, 0.0))
         rtol = _PDAS_RTOL_LOOSE             # loose while the sets move, tight once they settle
+        last = np.inf
         for _ in range(_PDAS_STEPS):
             A, F = sA != 0, sB == 0
             kA = int(A.sum())
@@ -304,10 +307,14 @@ def solve_matrix_free(plant: MemoryLoop, x0, xd, T: int, u_max, x_max, terminal,
             if verbose:
                 print(f"  active set: {kA} states, {int((~F).sum())} inputs, {steps[0]} CG steps; changes "
                       f"{int((nA != sA).sum())} states, {int((nB != sB).sum())} inputs")
-            if np.array_equal(nA, sA) and np.array_equal(nB, sB):
+            changes = int((nA != sA).sum() + (nB != sB).sum())
+            if not changes:
                 if rtol <= _PDAS_RTOL:
                     return lam, nu, g
                 rtol = _PDAS_RTOL                 # settled: solve the same sets accurately
+            elif changes > last:
+                return None                       # the sets move more and more: back to the dual ascent
+            last = changes
             sA, sB = nA, nB
         return None
 

@@ -654,7 +654,7 @@ def _matrix_free(plant, x0, xd, T, u_max, x_max, terminal, H, nu0, t0, verbose, 
     r = solve_matrix_free(plant, x0, xd, T, u_max, x_max, terminal, H, nu0=nu0, verbose=verbose)
     cert = {"status": r.status, "relative_gap": r.gap, "lower_bound": r.lower_bound,
             "verified_error": r.verified_error, "bound_excess": r.bound_excess,
-            "iterations": r.iterations, "dense_rounds_iterations": iterations,
+            "iterations": r.iterations, "cg_steps": r.cg_steps, "dense_rounds_iterations": iterations,
             "reason": why or "formulation='matrix-free'"}
     info = {"formulation": "condensed-matrix-free", "message": r.message, "certificate": cert}
     return r.status, r.u, iterations + r.iterations, _time.perf_counter() - t0, r.x, info

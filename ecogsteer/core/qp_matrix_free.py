@@ -101,6 +101,7 @@ class MatrixFreeResult:
     iterations: int
     seconds: float
     message: str
+    cg_steps: int = 0           # CG steps of the active-set solves (one product with G and Gᵀ each)
 
 
 def network_operators(H):
@@ -267,7 +268,7 @@ def solve_matrix_free(plant: MemoryLoop, x0, xd, T: int, u_max, x_max, terminal,
         sB = np.zeros((T, p)) if U is None else np.where(u >= U, 1.0, np.where(u <= -U, -1.0, 0.0))
         rtol = _PDAS_RTOL_LOOSE             # loose while the sets move, tight once they settle
         last = np.inf
-        for _ in range(_PDAS_STEPS):
+        for _ in range(_PDAS_STEPS + 1):
             A, F = sA != 0, sB == 0
             kA = int(A.sum())
             uB = sB * (0.0 if U is None else U)
@@ -288,7 +289,7 @@ def solve_matrix_free(plant: MemoryLoop, x0, xd, T: int, u_max, x_max, terminal,
             # Jacobi preconditioner: ½ ‖g_(k,i)‖² for a state row (all inputs counted), ½ for a terminal row
             jac = np.concatenate([2.0 * P[A], np.full(nu.size, 2.0)])
             y, _ = cg(LinearOperator((r.size, r.size), matvec=op, dtype=float), r,
-                      x0=np.concatenate([lam[A], nu]), rtol=rtol, maxiter=_PDAS_CG, callback=count,
+                      x0=np.concatenate([lam[A], nu]), rtol=rtol, maxiter=_PDAS_CG if rtol > _PDAS_RTOL else 2 * _PDAS_CG, callback=count,
                       M=LinearOperator((r.size, r.size), matvec=lambda v, jac=jac: jac * v, dtype=float))
             cg_steps[0] += steps[0]
             lam = np.zeros((T - 1, n))
@@ -308,11 +309,12 @@ def solve_matrix_free(plant: MemoryLoop, x0, xd, T: int, u_max, x_max, terminal,
                 print(f"  active set: {kA} states, {int((~F).sum())} inputs, {steps[0]} CG steps; changes "
                       f"{int((nA != sA).sum())} states, {int((nB != sB).sum())} inputs")
             changes = int((nA != sA).sum() + (nB != sB).sum())
+            if rtol <= _PDAS_RTOL:
+                return lam, nu, g                 # the accurate solve on settled sets: certify() decides
             if not changes:
-                if rtol <= _PDAS_RTOL:
-                    return lam, nu, g
                 rtol = _PDAS_RTOL                 # settled: solve the same sets accurately
-            elif changes > last:
+                continue
+            if changes > last:
                 return None                       # the sets move more and more: back to the dual ascent
             last = changes
             sA, sB = nA, nB
@@ -355,11 +357,12 @@ def solve_matrix_free(plant: MemoryLoop, x0, xd, T: int, u_max, x_max, terminal,
     if status == "infeasible":
         return MatrixFreeResult("infeasible", None, None, None, d_best, np.inf, None, None, it, seconds,
                                 f"the constraints admit no solution: a dual bound {d_best:.6g} exceeds "
-                                f"{energy_cap:.6g}, the largest energy of any input within u_max (weak duality)")
+                                f"{energy_cap:.6g}, the largest energy of any input within u_max (weak duality)",
+                                cg_steps[0])
     if fields is None:
         return MatrixFreeResult("stalled", None, None, None, d_best, np.inf, None, None, it, seconds,
                                 f"the matrix-free QP found no feasible point in {it} iterations (best dual "
-                                f"bound {d_best:.6g}): neither a solution nor infeasibility was shown")
+                                f"bound {d_best:.6g}): neither a solution nor infeasibility was shown", cg_steps[0])
     up, xp, obj, gap, err, excess = fields
     verified = (f"double-double replay: x[T] misses x_d by {err:.2g} relative, "
                 f"largest verified |x|/x_max, |u|/u_max − 1 = {excess:.2g}")
@@ -367,11 +370,13 @@ def solve_matrix_free(plant: MemoryLoop, x0, xd, T: int, u_max, x_max, terminal,
     if status == "stalled":
         msg = (f"the matrix-free QP stopped after {it} iterations without a verified feasible point "
                f"(relative gap {gap:.2g}; {verified})")
-        return MatrixFreeResult("stalled", None, None, None, d_best, gap, err, excess, it, seconds, msg)
+        return MatrixFreeResult("stalled", None, None, None, d_best, gap, err, excess, it, seconds, msg,
+                                cg_steps[0])
     what = "solved" if status == "solved" else "stopped at a feasible point, not certified optimal,"
-    msg = (f"QP {what} matrix-free (dual FISTA, {it} iterations): relative duality gap {gap:.2g} "
+    msg = (f"QP {what} matrix-free ({it} dual iterations, {cg_steps[0]} active-set CG steps): relative "
+           f"duality gap {gap:.2g} "
            f"(‖u − u*‖₂ <= {bound:.2g}); {verified}")
-    return MatrixFreeResult(status, up, xp, obj, d_best, gap, err, excess, it, seconds, msg)
+    return MatrixFreeResult(status, up, xp, obj, d_best, gap, err, excess, it, seconds, msg, cg_steps[0])
 
 
 def _feasible(plant, x0, xd, u, u_max, terminal, N):

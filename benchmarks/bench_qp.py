@@ -234,6 +234,12 @@ def _run_child(case, formulation, timeout=None):
                              text=True, check=True, timeout=timeout)
     except subprocess.TimeoutExpired:
         return {"timeout": True, "seconds": time.perf_counter() - t, "peak_mb": float("nan")}
+    except subprocess.CalledProcessError as exc:
+        if timeout is None:              # only the limited baseline may fail; the others must not
+            raise
+        last = (exc.stderr or "").strip().splitlines()[-1:] or ["no message"]
+        return {"timeout": True, "seconds": time.perf_counter() - t, "peak_mb": float("nan"),
+                "why": f"exit {exc.returncode}: {last[0][:120]}"}
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 

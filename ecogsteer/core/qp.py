@@ -696,6 +696,12 @@ def solve_energy_qp(loop: MemoryLoop, x0, xd, horizon: int, *, K, Bp, alpha, alp
     enters, on ``(x, ũ)`` with the design loop's.  The other input follows
     from the Theorem-3 law afterwards.  Otherwise all of ``[ũ, x, u, c, d]``
     are variables (the general form of the module docstring).
+
+    With state bounds that bind on many ``(k, i)`` (a dense working set beyond 256 MB or
+    ``2e9`` multiply-adds per iteration) on a network that grows by at most ``1e4``, the condensed
+    problem is solved matrix-free (:mod:`ecogsteer.core.qp_matrix_free`, issue 21): the result's
+    ``formulation`` is ``"condensed-matrix-free"``, its ``status`` ``"solved"`` only with a
+    certified duality gap and a double-double replay within the bounds (``certificate``).
     """
     loop = as_loop(loop, name="loop")
     return _solve(loop, x0, xd, horizon, K=K, Bp=Bp, alpha=alpha, alpha_d=alpha_d, memory=memory,

@@ -137,3 +137,25 @@ def test_an_unfinished_solve_says_what_it_showed(monkeypatch):
         assert r.u is None
     else:                                  # a verified feasible point with an honest gap
         assert r.gap > mf._GAP_TOL and r.bound_excess <= 0 and r.verified_error <= 1e-8
+
+
+def test_fewer_inputs_than_states_matches_clarabel():
+    rng = np.random.default_rng(1)
+    n, p, T = 6, 3, 60
+    net = DTLFON(rng.uniform(0.2, 0.8, n), -0.5 * np.eye(n) + 0.2 * rng.normal(size=(n, n)) / np.sqrt(n),
+                 rng.normal(size=(n, p)))
+    ad = rng.uniform(0.2, 0.8, n)
+    Ad = -0.4 * np.eye(n) + 0.2 * rng.normal(size=(n, n)) / np.sqrt(n)
+    x0, xd = 2 * np.sign(rng.normal(size=n)), 0.5 * rng.normal(size=n)
+    feas = diagnose(net, ad, Ad)
+    loop = achieved_loop(net, ad, Ad, feas.K)
+    law = dict(K=feas.K, Bp=input_projector(net.B)[0], alpha=net.alpha, alpha_d=ad, memory=None,
+               u_tilde_max=None, objective="u", verbose=False)
+    free = energy._solve(loop, x0, xd, T, u_max=None, x_max=None, **law)
+    b = dict(u_max=0.85 * np.abs(free.u).max(), x_max=max(0.8 * np.abs(free.x[1:T]).max(), 2.002))
+    ref = energy._solve(loop, x0, xd, T, formulation="sparse", **law, **b)
+    mf = energy._solve(loop, x0, xd, T, formulation="matrix-free", **law, **b)
+    assert mf.status == "solved" and np.sum(np.abs(ref.x[1:T]) >= b["x_max"] * (1 - 1e-6)) >= 1
+    assert mf.objective == pytest.approx(ref.objective, rel=1e-7)
+    assert np.abs(mf.u - ref.u).max() <= 1e-5 * np.abs(ref.u).max()
+    assert mf.certificate["verified_error"] <= 1e-8 and mf.certificate["bound_excess"] <= 0.0

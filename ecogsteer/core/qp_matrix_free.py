@@ -72,9 +72,12 @@ _POWER_ITERATIONS = 12
 _POWER_MARGIN = 1.1
 #: Iterations before the solver stops with what it has shown (4–7 s per 100 at n = p = 128, T = 1000).
 _MAX_ITER = 2000
-#: Active-set completion: first tried at this iteration, then at doubling counts; at most this many
+#: Active-set completion: first tried at this iteration (it settles at once when few bounds bind),
+#: then at the second (on the arcs case of bench_qp that try needed 1700 CG steps instead of 2600 at
+#: iteration 40) and at doubling counts after it; at most this many
 #: set updates per try and CG steps per update; CG relative residual once the sets settle, and before.
 _PDAS_FIRST = 20
+_PDAS_SECOND = 160
 _PDAS_STEPS = 10
 _PDAS_CG = 300
 _PDAS_RTOL = 1e-12
@@ -346,7 +349,7 @@ def solve_matrix_free(plant: MemoryLoop, x0, xd, T: int, u_max, x_max, terminal,
                 break
             if it >= next_pdas:
                 # the sets of the dual iterate, completed by active-set steps (exact when they settle)
-                next_pdas = 2 * it
+                next_pdas = max(2 * it, _PDAS_SECOND)
                 kkt = active_set(lam, nu, g)
                 if kkt is not None:
                     out = certify(*kkt, False)

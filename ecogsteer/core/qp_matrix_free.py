@@ -29,7 +29,8 @@ Algorithm
    ``n = p = 128, T = 1000`` on this machine) and ``O(T (n + p))`` memory.
 2. Active-set steps.  From the signs of ``λ`` and the clipped inputs, primal–dual active-set
    steps (Hintermüller, Ito & Kunisch 2002) solve the equality-constrained QP of the current sets by
-   CG (one product with ``G`` and one with ``Gᵀ`` per CG step) and update the sets; unchanged sets
+   CG (one product with ``G`` and one with ``Gᵀ`` per CG step; single-precision spectra while the
+   sets move and CG stops at 1e-5, double once they settle) and update the sets; unchanged sets
    are a KKT point.  Tried at iteration :data:`_PDAS_FIRST`, then at doubling counts.
 
 Termination certificate
@@ -129,6 +130,29 @@ def network_operators(H):
     return forward, adjoint
 
 
+def single_operators(H):
+    """``(G·, Gᵀ·)`` as :func:`network_operators` with single-precision spectra (relative error ~1e-7).
+
+    Half the memory traffic of the batched products; used only by the loose CG solves of the
+    active-set steps (relative residual 1e-5), never for a certificate.
+    """
+    from scipy import fft as sp_fft
+
+    T = H.shape[0]
+    N = sp_fft.next_fast_len(2 * T, real=True)
+    mh = sp_fft.rfft(H, N, axis=0).astype(np.complex64)              # (F, n, p)
+
+    def forward(u):
+        vh = sp_fft.rfft(u.astype(np.float32), N, axis=0)[:, :, None]
+        return sp_fft.irfft(np.matmul(mh, vh)[:, :, 0], N, axis=0)[:T].astype(float)
+
+    def adjoint(y):
+        yh = np.conj(sp_fft.rfft(y.astype(np.float32), N, axis=0))[:, None, :]
+        return sp_fft.irfft(np.conj(np.matmul(yh, mh)[:, 0, :]), N, axis=0)[:T].astype(float)
+
+    return forward, adjoint
+
+
 def _soft(a, c):
     return np.sign(a) * np.maximum(np.abs(a) - c, 0.0)
 
@@ -190,11 +214,13 @@ def solve_matrix_free(plant: MemoryLoop, x0, xd, T: int, u_max, x_max, terminal,
     b = xd - xf[T]
     eb = Te @ b
 
-    def dual_input(lam, nu):
+    def dual_input(lam, nu, adjoint=adjoint):
         y = np.empty((T, n))
         y[: T - 1] = lam
         y[T - 1] = Te.T @ nu
         return adjoint(y)
+
+    single = []                          # single-precision products for the loose CG solves, made once
 
     # Jacobi metric for λ: the squared norms of the rows of G, ‖g_(k,i)‖² = Σ_{t<k} ‖H_t[i, :]‖², and the
     # scale that makes the ascent 1-smooth in it, ‖P^½ G‖², by power iteration on Gᵀ P G (seeded)
@@ -278,10 +304,14 @@ def solve_matrix_free(plant: MemoryLoop, x0, xd, T: int, u_max, x_max, terminal,
             xB = forward(uB)
             r = np.concatenate([(xfs + xB[: T - 1] - sA * Xt)[A], Te @ (xB[T - 1] - b)])
 
-            def op(yv, A=A, F=F, kA=kA):
+            if rtol > _PDAS_RTOL and not single:
+                single.extend(single_operators(H))
+            fw, ad = single if rtol > _PDAS_RTOL else (forward, adjoint)
+
+            def op(yv, A=A, F=F, kA=kA, fw=fw, ad=ad):
                 ll = np.zeros((T - 1, n))
                 ll[A] = yv[:kA]
-                xv = forward(np.where(F, 0.5 * dual_input(ll, yv[kA:]), 0.0))
+                xv = fw(np.where(F, 0.5 * dual_input(ll, yv[kA:], ad), 0.0))
                 return np.concatenate([xv[: T - 1][A], Te @ xv[T - 1]])
 
             steps = [0]

@@ -30,6 +30,19 @@ def _rows(module_name):
     return [r if isinstance(r, Row) else Row(**r) for r in module.run()]
 
 
+#: Heading of the section ``make bench`` rewrites; every other section of results.md (the measurements
+#: written by hand for an issue, with their dates and load) is kept below it, in order.
+_LAST = "## Last `make bench` run:"
+
+
+def _with_history(last: str, previous: str) -> str:
+    """results.md: the title, this run's section, then the previous file's other sections unchanged."""
+    body = previous.split("\n", 1)[1] if previous.startswith("# ") else previous
+    kept = [sec for sec in ("\n" + body).split("\n## ")[1:] if not ("## " + sec).startswith(_LAST)]
+    return ("# ecogsteer benchmarks\n\n" + last.rstrip("\n") + "\n"
+            + "".join("\n## " + sec.rstrip("\n") + "\n" for sec in kept))
+
+
 def main():
     from ecogsteer.atomic import atomic_write_text
 
@@ -49,9 +62,10 @@ def main():
     print()
     print(table(rows))
     notes = "\n".join(f"- **{r.name}**: {r.note}" for r in rows if r.note)
-    md = ("# ecogsteer benchmarks\n\n"
+    stamp = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    md = (f"{_LAST} {stamp}\n\n"
           "Baseline and ecogsteer timed in the same process on the same data "
-          "(best of several runs after a warm-up; `make bench`).\n\n"
+          "(best of several runs after a warm-up).\n\n"
           + table(rows, markdown=True) + "\n\n" + notes + "\n\n"
           "Machine: " + "; ".join(f"{k}: {v}" for k, v in info.items())
           + f"; load average (1, 5, 15 min) at the start {', '.join(f'{v:.1f}' for v in load_start)}, "
@@ -59,8 +73,9 @@ def main():
           + f".\n\nTotal run time {elapsed:.0f} s.\n")
     scaling = HERE / "scaling.md"
     if scaling.exists():  # the cost curves (bench_scaling), with the figure beside them
-        md += "\n## Cost curves\n\n" + scaling.read_text().split("\n", 2)[2].strip() + "\n"
-    path = atomic_write_text(ROOT / "benchmarks" / "results.md", md)
+        md += "\n### Cost curves\n\n" + scaling.read_text().split("\n", 2)[2].strip() + "\n"
+    path = ROOT / "benchmarks" / "results.md"
+    path = atomic_write_text(path, _with_history(md, path.read_text() if path.exists() else ""))
     print(f"\nwrote {path.relative_to(ROOT)} ({elapsed:.0f} s)")
     return 0 if all(r.met for r in rows) else 1
 

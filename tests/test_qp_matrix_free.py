@@ -159,3 +159,19 @@ def test_fewer_inputs_than_states_matches_clarabel():
     assert mf.objective == pytest.approx(ref.objective, rel=1e-7)
     assert np.abs(mf.u - ref.u).max() <= 1e-5 * np.abs(ref.u).max()
     assert mf.certificate["verified_error"] <= 1e-8 and mf.certificate["bound_excess"] <= 0.0
+
+
+@pytest.mark.parametrize("qp_status, want", [("stalled", "qp_unsolved"), ("infeasible", "qp_infeasible")])
+def test_a_qp_without_a_certificate_is_unsolved_not_infeasible(monkeypatch, qp_status, want):
+    """The status of steer() claims infeasibility only where a solver certified it."""
+    import ecogsteer.core.qp as qp_module
+
+    net, ad, Ad, loop, x0, xd, law, b = bounded_problem(4, 30, 5)
+
+    def stopped(*args, **kwargs):
+        return energy.QPResult(qp_status, False, None, None, None, None, 10, 0.1, "stopped (test)")
+
+    monkeypatch.setattr(qp_module, "solve_energy_qp", stopped)
+    r = steer(SteeringProblem(net, ad, Ad, x0, xd, 30, method="qp", constraints=QPConstraints(**b)))
+    assert r.summary["status"] == want and r.summary["qp"]["status"] == qp_status
+    assert "stopped (test)" in r.summary["message"]

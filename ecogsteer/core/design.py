@@ -257,7 +257,8 @@ def _violations(problem, u, u_tilde, x) -> str:
 _EPS64 = 2.0 ** -53
 #: a QP bound counts as violated when the verified peak exceeds it by this fraction
 _BOUND_SLACK = 1e-6
-STATUSES = ("ok", "parameters_unreachable", "inaccurate", "unverified", "state_unreachable", "qp_infeasible")
+STATUSES = ("ok", "parameters_unreachable", "inaccurate", "unverified", "state_unreachable", "qp_infeasible",
+            "qp_unsolved")
 
 
 def _finite(v):
@@ -332,7 +333,10 @@ def summarise(problem, feas, K, design_loop, u, u_tilde, *, me, qp=None, feedbac
       network amplifies beyond what 32 digits resolve);
     - ``"state_unreachable"``: the reachability test says no and the verified
       ``x[T]`` misses ``x_d``;
-    - ``"qp_infeasible"``: the QP has no solution.
+    - ``"qp_infeasible"``: the QP has no solution (certified: by Clarabel, or by the
+      matrix-free path's dual bound);
+    - ``"qp_unsolved"``: the QP solver stopped without a solution and without
+      a certificate of infeasibility (nothing is shown either way).
 
     Parameters
     ----------
@@ -415,7 +419,7 @@ def summarise(problem, feas, K, design_loop, u, u_tilde, *, me, qp=None, feedbac
     err_txt = (f"x[T] misses x_d by {rel:.3g} relative to max(|x_d|, |x_0|) (tolerance {tol:g}; "
                f"absolute {final_error:.3g}; verified in double-double, {acc_txt})")
     if qp is not None and not qp.feasible:
-        status = "qp_infeasible"
+        status = "qp_infeasible" if qp.status == "infeasible" else "qp_unsolved"
         messages.append(f"Energy-constrained QP: {qp.message}. steering.npz holds the unconstrained "
                         "minimum-energy design instead, which violates the bounds: "
                         + _violations(problem, u, u_tilde, x) + f". {err_txt}.")
@@ -444,7 +448,7 @@ def summarise(problem, feas, K, design_loop, u, u_tilde, *, me, qp=None, feedbac
         if violated:
             messages.append("The verified trajectory exceeds the QP bounds: " + "; ".join(violated) + ".")
     targ = None
-    if status in ("inaccurate", "unverified", "state_unreachable", "qp_infeasible"):
+    if status in ("inaccurate", "unverified", "state_unreachable", "qp_infeasible", "qp_unsolved"):
         # the target's growth explains a failed design; not needed (nor paid for) when the status is ok
         targ = amplification_summary(*amplification(problem.target, T), n, sfreq)
         messages.append(_amplification_message(orig, targ, floor, longest, tol, T, sec, me))

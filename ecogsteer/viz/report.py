@@ -69,9 +69,11 @@ STATUS_TEXT = {
                   "32-digit simulation cannot vouch for the tolerance.",
     "state_unreachable": "The target state cannot be reached within the horizon.",
     "qp_infeasible": "The input and state bounds admit no solution.",
+    "qp_unsolved": "The bounded QP was not solved: the solver stopped without a solution and without a proof "
+                   "that none exists.",
 }
 _STATUS_LEVEL = {"ok": "ok", "parameters_unreachable": "warn", "inaccurate": "bad", "unverified": "bad",
-                 "state_unreachable": "bad", "qp_infeasible": "bad"}
+                 "state_unreachable": "bad", "qp_infeasible": "bad", "qp_unsolved": "bad"}
 
 _TESTS = {
     "reed_one_step": (

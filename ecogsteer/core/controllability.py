@@ -418,12 +418,17 @@ def _steer_row(network: DTLFON, alpha_d, A_d, x0, xd, T, memory, amplification, 
                 "reachability_rank": -1, "gramian_condition": nan, "note": f"diverged: {exc}"}
     s = res.summary
     scale = max(float(np.linalg.norm(xd)), float(np.linalg.norm(x0)), 1e-300)
-    err = float(s["final_error"]) / scale
+    # null when the open-loop replay left the float64 range (steer then reports the feedback law's x)
+    final = float("inf") if s["final_error"] is None else float(s["final_error"])
+    err = final / scale
     # a float64 replay of the original network cannot resolve errors below the rounding of the
     # inputs amplified by the network's growth: ε · max_k ‖G_k‖₂ · Σ_k ‖B u[k]‖ (a lower bound of it)
     floor = _EPS * amplification * float(np.sum(np.linalg.norm(res.u @ network.B.T, axis=1))) / scale
     reasons = []
-    if s["status"] not in _REACHED:
+    if s["final_error"] is None:  # as the DivergenceError above: the open-loop input overflows the network
+        reasons.append("diverged: under the open-loop input the original network leaves the float64 range "
+                       "(double-double replay)")
+    elif s["status"] not in _REACHED:
         reasons.append(f"design status {s['status']}")
     if not np.isfinite(err) or err > rtol:
         reasons.append(f"replay misses x_d by {err:.2g} (relative) > {rtol:g}")
@@ -432,11 +437,11 @@ def _steer_row(network: DTLFON, alpha_d, A_d, x0, xd, T, memory, amplification, 
                        f"a float64 replay cannot verify below {floor:.2g}")
     ok = not reasons
     return {
-        "design_status": s["status"],
+        "design_status": "diverged" if s["final_error"] is None else s["status"],
         "verified": ok,
         "energy_u": float(s["energy_u"]) if ok else nan,
         "energy_u_tilde": float(s["energy_u_tilde"]) if ok else nan,
-        "final_error": float(s["final_error"]),
+        "final_error": final if np.isfinite(final) else nan,
         "final_error_relative": err,
         "replay_floor": floor,
         "reachability_rank": int(s["reachability_rank"]),

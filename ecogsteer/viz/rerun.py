@@ -18,33 +18,6 @@ step ``k``), since a steering horizon is not a stretch of the recording.
 
 Entity paths
 ------------
-``/ecog/raw``                           raw signals, one entity, all channels
-``/model/alpha``                        α(t), one series per channel: clean windows
-                                        only (flagged ones are NaN, never drawn as data)
-``/model/alpha/flagged/<ch>/mode<k>``   flagged channel-windows: every mode of α
-                                        (two for an ambiguous window), as crosses
-``/model/alpha/model/<pre|ictal>``      the selected models' α over their windows
-``/model/quality/<flag>``               channels with each quality flag, per window
-``/model/selection``                    text: how each model was made, its warnings
-``/model/skill/<predictor>``            held-out error ÷ the predictor's, per window; ``…/verdict`` text
-``/model/A``                            A(t) heatmap per window (``DepthImage``)
-``/model/A_plus_diag_alpha``            optional, A + diag(α) per window
-``/model/stability/reed_radius``        ρ(A + diag α), Reed-style one-step test
-``/model/stability/long_memory_unstable``  unstable zeros, exact long-memory test
-                                        (NaN in windows with a two-valued α)
-``/model/stability/ambiguous``          those windows' verdicts, as crosses
-``/events``                             text log (seizure onset/offset, status)
-``/network/<name>``                     network graphs (:func:`log_network`)
-``/steering/<name>/x/achieved``         trajectory of the original network
-``/steering/<name>/x/target``           trajectory of the target network
-``/steering/<name>/x/desired``          the desired state x_d (flat line)
-``/steering/<name>/u``, ``.../u_tilde`` applied input u, target-network input ũ
-``/steering/<name>/K``                  feedback gain (``Tensor``, step 0)
-``/steering/<name>/status``             status and verified error (``TextLog`` at step T)
-``/steering/<name>/verified_error``     verified relative final error (scalar at step T)
-``/steering/<name>/amplification``      log10 of the original network's amplification a(k)
-======================================  =========================================
-=======
 Recording data live under the recording's own root ``/<recording>`` (the
 runner's choice; the functions take ``root=``, default ``""``), so that the
 recordings of a cohort never share an entity:

@@ -22,7 +22,8 @@ HERE = Path(__file__).resolve().parent
 if str(HERE) not in sys.path:
     sys.path.insert(0, str(HERE))
 
-MODULES = ["bench_steering", "bench_simulation", "bench_qp", "bench_verify", "bench_control", "bench_modes"]
+MODULES = ["bench_steering", "bench_simulation", "bench_qp", "bench_verify", "bench_control", "bench_modes",
+           "bench_rerun"]
 
 
 def _rows(module_name):

@@ -36,7 +36,7 @@ import numpy as np
 
 from .errors import OutputError
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_savez", "to_jsonable",
+__all__ = ["AtomicFile", "atomic_write_bytes", "atomic_write_text", "atomic_write_json", "atomic_savez", "to_jsonable",
            "npy_file", "output_lock", "ResultSet", "verify_result_set", "MANIFEST", "LOCK_NAME"]
 
 log = logging.getLogger("ecogsteer.atomic")
@@ -73,25 +73,73 @@ def atomic_write_bytes(path, data: bytes) -> Path:
     return _atomic_write(path, lambda fh: fh.write(data))
 
 
+class AtomicFile:
+    """A file written piece by piece and published whole.
+
+    The bytes go to a temporary file (a unique hidden name, ``.NAME.*.tmp``)
+    beside ``path``; :meth:`commit` renames it into place (``os.replace``),
+    :meth:`discard` removes it.  A write that fails (a full disk, a file-size
+    limit) removes the temporary file at once, so that it does not keep the
+    disk full, and raises :class:`~ecogsteer.errors.OutputError` naming
+    ``path`` and the cause.  As a context manager: committed at the end of
+    the block, discarded on an exception.
+    """
+
+    def __init__(self, path):
+        self.path = Path(path)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{self.path.name}.", suffix=".tmp", dir=self.path.parent)
+        except OSError as exc:
+            raise self._error(exc) from None
+        self.tmp = Path(tmp)
+        self.file = os.fdopen(fd, "wb")
+
+    def _error(self, exc: OSError) -> OutputError:
+        return OutputError(f"cannot write {self.path}: {_cause(exc)}")
+
+    def write(self, data) -> None:
+        try:
+            self.file.write(data)
+        except OSError as exc:
+            self.discard()
+            raise self._error(exc) from None
+
+    def commit(self) -> Path:
+        try:
+            self.file.close()
+            os.chmod(self.tmp, 0o666 & ~_umask())  # mkstemp's 0600 would hide the results from collaborators
+            os.replace(self.tmp, self.path)
+        except OSError as exc:
+            self.discard()
+            raise self._error(exc) from None
+        return self.path
+
+    def discard(self) -> None:
+        try:
+            self.file.close()
+        except OSError:  # the buffered tail could not be written (full disk): it is thrown away anyway
+            pass
+        self.tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> "AtomicFile":
+        return self
+
+    def __exit__(self, exc_type, exc, tb):
+        if exc_type is None:
+            self.commit()
+            return False
+        self.discard()
+        if isinstance(exc, OSError):
+            raise self._error(exc) from None
+        return False
+
+
 def _atomic_write(path, write) -> Path:
     """``write(fh)`` into a temporary file beside ``path``, then ``os.replace`` it into place."""
-    path = Path(path)
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    except OSError as exc:
-        raise OutputError(f"cannot write {path}: {_cause(exc)}") from None
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp's 0600 would hide the results from collaborators
-        os.replace(tmp, path)
-    except BaseException as exc:
-        Path(tmp).unlink(missing_ok=True)
-        if isinstance(exc, OSError):
-            raise OutputError(f"cannot write {path}: {_cause(exc)}") from None
-        raise
-    return path
+    with AtomicFile(path) as f:
+        write(f.file)
+    return f.path
 
 
 def atomic_write_text(path, text) -> Path:

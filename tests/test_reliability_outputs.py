@@ -144,7 +144,8 @@ def test_temporary_files_have_unique_names(tmp_path):
     a = rrv.open_stream("save", path=path, recording_id="same")
     b = rrv.open_stream("save", path=path, recording_id="same")
     rrv.log_event(a, "from a", t=0.0, sfreq=1.0)
-    assert list(tmp_path.iterdir()) == []  # nothing on disk while the streams are open
+    open_files = sorted(p.name for p in tmp_path.iterdir())  # while open: each stream's own hidden file
+    assert len(open_files) == 2 and all(n.startswith(".r.rrd.") and n.endswith(".tmp") for n in open_files)
     real, names = atomic.os.replace, []
     atomic.os.replace = lambda src, dst: (names.append(Path(src).name), real(src, dst))[1]
     try:
@@ -152,7 +153,7 @@ def test_temporary_files_have_unique_names(tmp_path):
         rrv.close_stream(b, path)
     finally:
         atomic.os.replace = real
-    assert len(set(names)) == 2 and all(n.startswith(".r.rrd.") and n.endswith(".tmp") for n in names)
+    assert sorted(names) == open_files  # the files written as the streams went are the ones published
     assert [p.name for p in tmp_path.iterdir()] == ["r.rrd"]
     with output_lock(tmp_path / "o"):
         with ResultSet(tmp_path / "o", "x") as r1, ResultSet(tmp_path / "o", "y") as r2:
@@ -407,8 +408,11 @@ def test_a_full_disk_while_writing_the_rrd_is_one_line_and_leaves_nothing(tmp_pa
     last = proc.stderr.strip().splitlines()[-1]
     assert last.startswith("ecogsteer: error: cannot write ") and "recording.rrd" in last and "limit" in last
     assert tree(out) == {}  # no partial .rrd keeping the disk full, no half-published set
-    full = _tmpfs(tmp_path / "full", "256k")
-    if full is not None:  # a real full disk where the machine lets us mount one
+    # a real full disk where the machine lets us mount one.  The .rrd is written as the run goes (issue 22): the
+    # disk is sized so that the estimation's working files fit (with the recording's 124 kB layout) and the
+    # 1.4 MB recording does not; the failed .rrd frees its space at once, and the run fails at its end
+    full = _tmpfs(tmp_path / "full", "768k")
+    if full is not None:
         try:
             proc = subprocess.run([PY, "-m", "ecogsteer.cli", "run", str(f), "--out", str(full / "out"),
                                    "--no-progress", "--no-cache"], capture_output=True, text=True, timeout=300)

@@ -48,9 +48,8 @@ def logged(tmp_path_factory):
     ev.log_steering(rec, "pre to ictal", x=d["x"], x_target=d["x_target"], u=d["u"], u_tilde=d["u_tilde"],
                     K=d["K"], channels=CH, xd=d["xd"])
     ev.log_network(rec, "/network/pre", d["net"], CH)
-    partial_before = sorted(p.name for p in path.parent.iterdir())
+    d["partial_before"] = {p.name: p.stat().st_size for p in path.parent.iterdir()}
     ev.close_stream(rec, path)
-    d["partial_before"] = partial_before
     d["path"] = path
     return d
 
@@ -80,11 +79,19 @@ def _seconds(col) -> np.ndarray:
     return np.array([v.total_seconds() for v in col.to_pylist()])
 
 
-def test_save_is_atomic(logged):
+def test_save_is_written_as_it_goes_and_published_atomically(logged):
     path = logged["path"]
-    # while the stream was open nothing was on disk (the stream is written whole at close_stream)
-    assert logged["partial_before"] == []
+    # while the stream was open: one hidden temporary file, already holding the raw signals (issue 22) ...
+    (name, size), = logged["partial_before"].items()
+    assert name.startswith(".recording.rrd.") and name.endswith(".tmp")
+    assert size >= logged["data"].nbytes
+    # ... and at close only the published file, a complete recording (Rerun's verifier reads it to its footer)
     assert path.is_file() and [p.name for p in path.parent.iterdir()] == [path.name]
+    assert path.stat().st_size > size
+    verify = subprocess.run([ev._viewer_command(0, "1GiB")[0], "rrd", "verify", str(path)], capture_output=True,
+                            text=True, timeout=60)
+    assert verify.returncode == 0, verify.stderr
+    assert RrdReader(str(path)).store().schema().entity_paths()  # the footer's manifest (absent when cut short)
 
 
 def test_entity_paths(logged):
@@ -307,3 +314,78 @@ def test_bulk_logging_is_fast(tmp_path):
     rows = sum(c.num_rows for c in _chunks(tmp_path / "big.rrd") if c.entity_path == "/ecog/raw" and not c.is_static)
     assert rows == 50_000
     assert Path(tmp_path / "big.rrd").stat().st_size < 2 * X.nbytes
+
+
+def test_a_long_recording_is_saved_in_bounded_memory(tmp_path):
+    """Issue 22: the .rrd of a long run is written as it goes; the peak RSS (Rust buffers included, measured in
+    a fresh process) grows by a small part of the file, where the buffered stream grew by ~2.4× the file."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_rerun", Path(__file__).parents[1] / "benchmarks" /
+                                                  "bench_rerun.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    path = tmp_path / "long.rrd"
+    got = bench.measure(path, 30, timeout=120)  # 30 × 8192 samples × 64 channels: a ~130 MB .rrd
+    assert got["rrd_bytes"] > 100e6
+    assert got["peak_growth"] < got["rrd_bytes"] / 4, got
+    rows = sum(c.num_rows for c in RrdReader(str(path)).stream().to_chunks() if c.entity_path == "/ecog/raw"
+               and not c.is_static)
+    assert rows == got["samples"] == 30 * 8192
+    path.unlink()
+
+
+def test_a_write_that_fails_mid_stream_leaves_nothing_and_is_raised_at_close(tmp_path):
+    """A full disk while the recording is written: logging goes on (never hangs), the temporary file is removed
+    at once, close_stream raises one line naming the cause, and neither the .rrd nor the pipe is left."""
+    import errno
+
+    from ecogsteer.errors import OutputError
+
+    class FillsUp:  # the temporary file's handle, on a disk with 64 kB left
+        def __init__(self, fh):
+            self.fh, self.n = fh, 0
+
+        def write(self, data):
+            self.n += len(data)
+            if self.n > 64_000:
+                raise OSError(errno.ENOSPC, "No space left on device")
+            return self.fh.write(data)
+
+        def close(self):
+            self.fh.close()
+
+    path = tmp_path / "full.rrd"
+    rec = ev.open_stream("save", path=path)
+    sink = rec._ecogsteer_file
+    sink.file.file = FillsUp(sink.file.file)
+    X = np.random.default_rng(1).standard_normal((20_000, 8))  # 1.3 MB of signals, logged after the disk filled
+    ev.log_signals(rec, X, 100.0, [f"c{i}" for i in range(8)])
+    ev.log_event(rec, "after the disk filled", t=1.0, sfreq=100.0)
+    assert sink.error is not None and list(tmp_path.iterdir()) == []  # removed at once, not at close
+    with pytest.raises(OutputError, match=r"cannot write .*full\.rrd: no space left on the device"):
+        ev.close_stream(rec, path)
+    assert list(tmp_path.iterdir()) == [] and not sink.fifo.parent.exists()
+
+
+def test_a_forked_worker_holding_the_pipe_does_not_hold_up_close(tmp_path):
+    """Workers forked while the stream is open (batch.process_pool) inherit the pipe's write end: close_stream
+    must not wait for them to exit, and the file is complete."""
+    import multiprocessing as mp
+
+    path = tmp_path / "forked.rrd"
+    rec = ev.open_stream("save", path=path)
+    ev.log_signals(rec, np.ones((100, 2)), 10.0, ["a", "b"])
+    worker = mp.get_context("fork").Process(target=time.sleep, args=(30,), daemon=True)
+    worker.start()
+    try:
+        t = time.perf_counter()
+        assert ev.close_stream(rec, path) == path
+        assert time.perf_counter() - t < 5.0
+        assert worker.is_alive()  # it still held the pipe while the file was closed
+    finally:
+        worker.kill()
+        worker.join()
+    rows = sum(c.num_rows for c in RrdReader(str(path)).stream().to_chunks() if c.entity_path == "/ecog/raw"
+               and not c.is_static)
+    assert rows == 100 and RrdReader(str(path)).store().schema().entity_paths()

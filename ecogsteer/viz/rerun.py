@@ -104,10 +104,13 @@ listen on 0.0.0.0).
 from __future__ import annotations
 
 import os
+import select
 import shutil
 import socket
 import subprocess
 import sys
+import tempfile
+import threading
 import time
 import urllib.parse
 from contextlib import contextmanager
@@ -161,6 +164,119 @@ _OKABE_ITO = np.array(
 # --------------------------------------------------------------------------- streams
 #: Longest wait for a live viewer to take the data at :func:`close_stream` (s).
 LIVE_FLUSH_TIMEOUT = 60.0
+
+
+#: Longest wait for the file writer to take the end of a saved recording at :func:`close_stream` (s).
+SAVE_CLOSE_TIMEOUT = 60.0
+
+
+class _RrdFile:
+    """Where a ``save`` stream goes: Rerun's own file sink, through a FIFO, into a staging file.
+
+    Rerun's file sink writes one well-formed ``.rrd`` (stream header, chunks,
+    and at the end the footer with the manifest), but when a write fails (a
+    full disk, a file-size limit) it hangs the process for good.  So the sink
+    writes into a FIFO (in a private temporary folder), and a thread of ours
+    copies the bytes as they come into :class:`~ecogsteer.atomic.AtomicFile`
+    (a hidden temporary file beside ``path``).  A failed write removes the
+    temporary file at once and is kept in :attr:`error`; the thread goes on
+    reading, and throwing away, so that Rerun never blocks.  :meth:`close`
+    then raises the error, or renames the file into place.
+    """
+
+    def __init__(self, path: Path):
+        from ..atomic import AtomicFile
+
+        self.path = Path(path)
+        self.error: OutputError | None = None
+        self.written = 0
+        self._disconnected = False
+        self.file = AtomicFile(self.path)
+        try:
+            self._dir = Path(tempfile.mkdtemp(prefix="ecogsteer-rrd-"))
+            self.fifo = self._dir / "recording.fifo"
+            os.mkfifo(self.fifo, 0o600)
+        except OSError as exc:
+            self.file.discard()
+            raise OutputError(f"cannot write {self.path}: no pipe for the Rerun file writer "
+                              f"({exc.strerror or exc})") from None
+        self._thread = threading.Thread(target=self._copy, name="ecogsteer-rrd-writer", daemon=True)
+        self._thread.start()
+
+    def _copy(self) -> None:
+        fd = os.open(self.fifo, os.O_RDONLY)  # returns once Rerun's sink (or _unblock) opens the other end
+        try:
+            while True:
+                try:
+                    # the end is EOF, or (a forked worker still holding the other end) an empty pipe once
+                    # close() has said that Rerun's sink is disconnected (it closes its end before returning)
+                    if not select.select([fd], [], [], 0.0 if self._disconnected else 0.2)[0]:
+                        if self._disconnected:
+                            return
+                        continue
+                    data = os.read(fd, 1 << 20)
+                except OSError as exc:
+                    self.error = self.error or OutputError(f"cannot write {self.path}: {exc.strerror or exc}")
+                    return
+                if not data:
+                    return
+                if self.error is None:
+                    try:
+                        self.file.write(data)
+                        self.written += len(data)
+                    except OutputError as exc:  # the temporary file is removed already
+                        self.error = exc
+        finally:
+            os.close(fd)
+
+    def _unblock(self) -> None:
+        """Let :meth:`_copy` return when Rerun never opened the FIFO (open it for writing, close it)."""
+        deadline = time.monotonic() + 2.0
+        while self._thread.is_alive() and time.monotonic() < deadline:
+            try:  # fails (ENXIO) until the thread has begun to open its end
+                os.close(os.open(self.fifo, os.O_WRONLY | os.O_NONBLOCK))
+                return
+            except OSError:
+                time.sleep(0.01)
+
+    def close(self, *, discard: bool = False) -> Path | None:
+        """After Rerun's sink is disconnected: take the last bytes, then publish or discard the file."""
+        self._disconnected = True
+        self._thread.join(SAVE_CLOSE_TIMEOUT)
+        if self._thread.is_alive():
+            self._unblock()
+            self._thread.join(1.0)
+        alive = self._thread.is_alive()
+        shutil.rmtree(self._dir, ignore_errors=True)
+        if discard or self.error is not None or alive:
+            self.file.discard()
+            if discard:
+                return None
+            if self.error is not None:
+                raise self.error
+            raise OutputError(f"cannot write {self.path}: the Rerun file writer did not finish within "
+                              f"{SAVE_CLOSE_TIMEOUT:g} s")
+        return self.file.commit()
+
+
+class _SavedRecording(rr.RecordingStream):
+    """A ``save`` stream: every call is flushed through to the file as it goes.
+
+    Rerun's batcher and sinks queue without limit when the caller logs faster
+    than they encode and write, so that a burst of ``send_columns`` calls
+    costs its size in memory; a blocking flush after each call (about 0.1 ms
+    for a small one) bounds what is in flight to one call's data.
+    """
+
+    _ecogsteer_file: _RrdFile
+
+    def log(self, *args, **kwargs) -> None:
+        super().log(*args, **kwargs)
+        self.flush()
+
+    def send_columns(self, *args, **kwargs) -> None:
+        super().send_columns(*args, **kwargs)
+        self.flush()
 
 
 _SCHEMES = {"rerun": 443, "rerun+http": 80, "rerun+https": 443}
@@ -265,12 +381,15 @@ def open_stream(mode: str, *, path=None, url: str | None = None, recording_id: s
     Parameters
     ----------
     mode : {"save", "spawn", "connect", "off"}
-        ``"save"`` writes an ``.rrd`` file at ``path`` — atomically: the stream
-        is kept in memory and written by :func:`close_stream` to a temporary
-        file (a unique name) in the same folder, renamed into place.  (Rerun's
-        own file sink can hang the process for good when the disk fills up;
-        this way a full disk is an :class:`~ecogsteer.errors.OutputError`
-        and no partial file is left.)  ``"spawn"`` starts a local viewer bound to
+        ``"save"`` writes an ``.rrd`` file at ``path`` as the data are logged,
+        in bounded memory, and publishes it atomically: every call goes
+        through to a hidden temporary file (a unique name) in the same folder,
+        which :func:`close_stream` renames into place once Rerun has written
+        the file's footer.  A write that fails (a full disk, a file-size
+        limit) removes the temporary file at once; :func:`close_stream` then
+        raises :class:`~ecogsteer.errors.OutputError` naming the cause, and no
+        file is left (see :class:`_RrdFile`: Rerun's own file sink would hang
+        the process for good).  ``"spawn"`` starts a local viewer bound to
         127.0.0.1 (unless one already listens on ``port``) and streams to it.
         ``"connect"`` streams to a running viewer or server at ``url``
         (default ``rerun+http://127.0.0.1:9876/proxy``).  ``"off"`` returns
@@ -315,19 +434,34 @@ def open_stream(mode: str, *, path=None, url: str | None = None, recording_id: s
         if mode == "connect" and url is None:
             url = f"rerun+http://{_LOCALHOST}:{DEFAULT_PORT}/proxy"
         preflight(mode, url=url if mode == "connect" else None, port=port)
+    if mode == "save":
+        return _open_saved(path, recording_id, blueprint)
     rec = rr.RecordingStream("ecogsteer", recording_id=recording_id)
     try:
-        if mode == "save":
-            rec._ecogsteer_memory = rec.memory_recording()
-            if blueprint is not None:  # what save(default_blueprint=...) sends
-                rec.send_blueprint(blueprint, make_active=False, make_default=True)
-        elif mode == "spawn":
+        if mode == "spawn":
             _spawn_viewer(port)
             rec.connect_grpc(f"rerun+http://{_LOCALHOST}:{int(port)}/proxy", default_blueprint=blueprint)
         else:
             rec.connect_grpc(url, default_blueprint=blueprint)
-    except RuntimeError as exc:  # rerun's own refusals (endpoint, file)
+    except RuntimeError as exc:  # rerun's own refusals (endpoint)
         raise OutputError(f"rerun {mode}: {exc}") from None
+    return rec
+
+
+def _open_saved(path: Path, recording_id, blueprint) -> _SavedRecording:
+    """A ``save`` stream written as it goes into a temporary file beside ``path`` (see :class:`_RrdFile`)."""
+    sink = _RrdFile(path)
+    rec = _SavedRecording("ecogsteer", recording_id=recording_id)
+    rec._ecogsteer_file = sink
+    try:
+        rec.save(str(sink.fifo), default_blueprint=blueprint)
+        rec.flush()
+    except BaseException as exc:
+        sink._unblock()
+        sink.close(discard=True)
+        if isinstance(exc, RuntimeError):  # rerun's own refusals (the file)
+            raise OutputError(f"rerun save: {exc}") from None
+        raise
     return rec
 
 
@@ -355,28 +489,31 @@ def close_stream(rec: rr.RecordingStream | None, path=None, *, discard: bool = F
     Path or None
         The published ``.rrd`` file, if any.
     """
-    from ..atomic import atomic_write_bytes
-
     if rec is None:
         return None
-    memory = getattr(rec, "_ecogsteer_memory", None)
-    data = None
+    sink = getattr(rec, "_ecogsteer_file", None)
     try:
-        if memory is not None:
+        if sink is not None:
             rec.flush()
-            data = memory.drain_as_bytes() if path is not None and not discard else None
         else:
             rec.flush(timeout_sec=LIVE_FLUSH_TIMEOUT)
-        rec.disconnect()
+        rec.disconnect()  # a saved stream: Rerun writes the footer and closes the FIFO
     except Exception as exc:  # a viewer that went away, a gRPC timeout
+        if sink is not None:
+            sink._unblock()
+            sink.close(discard=True)
         if discard:
             return None
         raise OutputError(_stream_failure(exc, path)) from None
-    if path is None or discard:
+    if sink is None:
+        if path is not None and not discard:
+            raise OutputError(f"no Rerun data were kept for {path}: the stream was not opened in save mode")
         return None
-    if memory is None:
-        raise OutputError(f"no Rerun data were kept for {path}: the stream was not opened in save mode")
-    return atomic_write_bytes(path, data)  # a full disk: OutputError naming the cause, no partial file
+    if path is not None and Path(path).absolute() != sink.path.absolute():
+        sink.close(discard=True)
+        raise ValueError(f"close_stream: the stream was saved to {sink.path}, not {path}")
+    # a full disk or a file-size limit while the run went on: OutputError naming the cause, no file left
+    return sink.close(discard=discard or path is None)
 
 
 @contextmanager

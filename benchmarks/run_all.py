@@ -41,6 +41,7 @@ def main():
     if (HERE / "bench_estimation.py").exists() and importlib.util.find_spec("bench_estimation"):
         names.append("bench_estimation")
     names.append("bench_scaling")  # after bench_estimation: its duration curve uses the recording runs
+    names.append("bench_faults")  # a cohort with faults injected (issue 22): throughput and peak memory
     rows = []
     for name in names:
         print(f"--- {name}", flush=True)
@@ -60,6 +61,9 @@ def main():
     scaling = HERE / "scaling.md"
     if scaling.exists():  # the cost curves (bench_scaling), with the figure beside them
         md += "\n## Cost curves\n\n" + scaling.read_text().split("\n", 2)[2].strip() + "\n"
+    faults = HERE / "faults.md"
+    if faults.exists():  # the cohort with faults injected (bench_faults), its failure rows
+        md += "\n## Faults at scale\n\n" + faults.read_text().split("\n", 2)[2].strip() + "\n"
     path = atomic_write_text(ROOT / "benchmarks" / "results.md", md)
     print(f"\nwrote {path.relative_to(ROOT)} ({elapsed:.0f} s)")
     return 0 if all(r.met for r in rows) else 1

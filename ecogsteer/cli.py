@@ -377,10 +377,13 @@ def _add_run_arguments(parser) -> None:
     the whole parser, and importing the pipeline modules costs ~40 ms of each ``ecogsteer steer``)."""
     parser.add_argument("--rerun", nargs="+", metavar="MODE", default=None,
                         help="save (default: DIR/recording.rrd) | spawn | connect URL | off")
-    parser.add_argument("--parallel", choices=("serial", "dask"), default=None,
-                        help="per-window estimation serially or on Dask distributed")
-    parser.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler")
-    parser.add_argument("--workers", type=int, default=None, help="LocalCluster worker processes")
+    parser.add_argument("--parallel", choices=("serial", "processes", "dask"), default=None,
+                        help="per-window estimation serially, on --workers local processes, or on Dask "
+                             "distributed (a LocalCluster, or --scheduler)")
+    parser.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler (implies "
+                        "--parallel dask)")
+    parser.add_argument("--workers", type=int, default=None, help="local worker processes (processes, or the "
+                        "LocalCluster of dask)")
     parser.add_argument("--pdf", action="store_true", default=None, help="also write report.pdf")
     parser.add_argument("--no-report", action="store_true", help="skip the HTML report")
     parser.add_argument("--no-cache", action="store_true", help="recompute every window")

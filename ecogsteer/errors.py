@@ -20,6 +20,7 @@ class                       raised for
 :class:`OutputError`        an output that cannot be written (names it)
 :class:`LimitError`         a request too large for this machine
 :class:`ControlError`       a network-control request that cannot be met
+:class:`WorkerError`        a worker process that died while fitting windows
 ==========================  ==========================================
 """
 
@@ -27,7 +28,7 @@ from __future__ import annotations
 
 __all__ = ["EcogsteerError", "ModelError", "DivergenceError", "ProblemError", "RecordingError",
            "EstimationError", "SelectionError", "PipelineError", "DatasetError", "OutputError", "LimitError",
-           "ControlError"]
+           "ControlError", "WorkerError"]
 
 
 class EcogsteerError(ValueError):
@@ -80,3 +81,8 @@ class LimitError(EcogsteerError):
 
 class ControlError(EcogsteerError):
     """An invalid network-control request (names the argument), or a metric that cannot be computed."""
+
+
+class WorkerError(EcogsteerError):
+    """A worker process (local or Dask) died while it fitted a recording's windows (killed by a signal such
+    as SIGKILL, the out-of-memory killer, a lost Dask worker); the message names the recording and how."""

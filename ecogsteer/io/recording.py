@@ -882,6 +882,8 @@ def _check_edf(path: Path, ext: str) -> list[str]:
     if complete < 1:
         raise _err(path, f"holds no complete data record ({size} bytes; one record is {record} bytes after a "
                    f"{header_bytes}-byte header): truncated")
+    _check_record_times(path, fmt, head, labels, samples, bps, header_bytes, record,
+                        min(complete, n_records if n_records > 0 else complete), duration)
     if n_records > complete:
         note = (f"truncated: the header promises {n_records} records ({n_records * duration:g} s), the file holds "
                 f"{complete} complete records ({complete * duration:g} s); only those are read")
@@ -891,6 +893,42 @@ def _check_edf(path: Path, ext: str) -> list[str]:
         logger.warning("%s: %d bytes beyond the header's %d records are ignored", path.name,
                        size - header_bytes - n_records * record, n_records)
     return []
+
+
+def _record_time(fh, offset: int, width: int) -> float | None:
+    """The onset of the first TAL (``+12.5\\x14…``) of an EDF+ annotation signal: the record's start (s)."""
+    fh.seek(offset)
+    tal = fh.read(width).split(b"\x14", 1)[0]
+    try:
+        return float(tal.decode("ascii")) if tal[:1] in (b"+", b"-") else None
+    except (UnicodeDecodeError, ValueError):
+        return None
+
+
+def _check_record_times(path, fmt, head, labels, samples, bps, header_bytes, record, n, duration) -> None:
+    """Refuse an EDF+/BDF+ header whose record duration, hence sampling rate, contradicts the start times
+    its annotation signal gives the records (EDF+C: exactly one duration apart; EDF+D: at least).
+
+    Plain EDF has no such times: a record duration that lies there cannot be told from the file, and the
+    signal is analysed at the rate the header states."""
+    kind = head[192:197]
+    idx = next((i for i, lab in enumerate(labels) if lab == "EDF Annotations" or lab == "BDF Annotations"), None)
+    if idx is None or n < 2 or kind not in (b"EDF+C", b"EDF+D", b"BDF+C", b"BDF+D"):
+        return
+    at, width = sum(samples[:idx]) * bps, samples[idx] * bps
+    with open(path, "rb") as fh:
+        t0 = _record_time(fh, header_bytes + at, width)
+        t1 = _record_time(fh, header_bytes + (n - 1) * record + at, width)
+    if t0 is None or t1 is None:
+        return
+    spacing = (t1 - t0) / (n - 1)
+    tol = 1e-3 * duration
+    if (abs(spacing - duration) > tol) if kind.endswith(b"C") else (spacing < duration - tol):
+        data = next((k for i, k in enumerate(samples) if i != idx), samples[0])
+        raise _err(path, f"the header's record duration ({duration:g} s, so {data / duration:g} Hz) contradicts "
+                   f"the start times of its {n} records in its {fmt}+ annotations ({spacing:g} s apart"
+                   + (f", so {data / spacing:g} Hz" if spacing > 0 else "") + "): the header misstates the "
+                   "sampling rate")
 
 
 _BV_BYTES = {"INT_16": 2, "UINT_16": 2, "INT_32": 4, "IEEE_FLOAT_32": 4}

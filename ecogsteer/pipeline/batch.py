@@ -510,17 +510,33 @@ def can_start_processes() -> bool:
     return not mp.current_process().daemon
 
 
-def process_pool(workers: int, **kwargs):
+def process_pool(workers: int, initializer=None, initargs=()):
     """A ``ProcessPoolExecutor`` of ``workers`` processes forked from this one (spawned where fork is unavailable).
 
-    Forked workers start with this process's imports and open files; keyword
-    arguments go to the executor (``initializer``, ``initargs``).
+    Forked workers start with this process's imports and open files; ``initializer(*initargs)`` runs in
+    each.  A worker dies on SIGTERM whatever handler this process has (:func:`_worker_start`).
     """
     import multiprocessing as mp
     from concurrent.futures import ProcessPoolExecutor
 
     ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
-    return ProcessPoolExecutor(int(workers), mp_context=ctx, **kwargs)
+    return ProcessPoolExecutor(int(workers), mp_context=ctx, initializer=_worker_start,
+                               initargs=(initializer, tuple(initargs)))
+
+
+def _worker_start(initializer, initargs):
+    """The start of a pool worker: SIGTERM back to its default action, then ``initializer``.
+
+    The command line's SIGTERM handler raises an exception in the main thread (for its cleanup); in a
+    forked worker the pool's loop would catch it and try to send it back, and a worker blocked sending a
+    large result then never ends: the pool, broken by another worker's death (SIGKILL), stops the rest
+    with SIGTERM and waits for them for ever.
+    """
+    import signal
+
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if initializer is not None:
+        initializer(*initargs)
 
 
 def _run_processes(recording, job, chunks, todo, done, workers):
@@ -530,23 +546,82 @@ def _run_processes(recording, job, chunks, todo, done, workers):
     opened recording (no pickling, no start-up of a Dask cluster: that took
     longer than the fits of a 10-minute wavelet run); where ``fork`` is not
     available, ``spawn`` (the recording and job pickled once per worker).
+
+    A worker that dies (SIGKILL, the out-of-memory killer) breaks the pool:
+    the other workers are stopped, the chunks finished so far stay cached and
+    :class:`~ecogsteer.errors.WorkerError` names the recording and the signal.
     """
     from concurrent.futures import as_completed
+    from concurrent.futures.process import BrokenProcessPool
 
-    with process_pool(workers, initializer=_process_init, initargs=(recording, job)) as pool:
-        futs = {pool.submit(_process_chunk, *chunks[c]): c for c in todo}
-        for fut in as_completed(futs):
-            done(futs.pop(fut), fut.result())  # popped: a finished future holds its result
+    from ..errors import WorkerError
+
+    futs, procs = {}, {}
+    try:
+        with process_pool(workers, initializer=_process_init, initargs=(recording, job)) as pool:
+            futs = {pool.submit(_process_chunk, *chunks[c]): c for c in todo}
+            procs = getattr(pool, "_processes", None) or {}  # (private; only to say how a worker died)
+            for fut in as_completed(futs):
+                res = fut.result()  # (before the pop: a broken one stays among the unfinished)
+                done(futs.pop(fut), res)  # popped: a finished future holds its result
+    except BrokenProcessPool:
+        how = _how_died([getattr(p, "exitcode", None) for p in list(procs.values())])
+        raise WorkerError(f"{recording.name}: a worker process {how} while fitting its windows; "
+                          f"{_unfinished(chunks, futs.values())}") from None
+
+
+def _how_died(exitcodes) -> str:
+    """``was killed by SIGKILL`` from the exit codes of a broken pool's workers (the others were stopped by
+    SIGTERM after the first died)."""
+    import signal
+
+    codes = [c for c in exitcodes if c not in (None, 0)]
+    first = next((c for c in codes if c != -signal.SIGTERM), codes[0] if codes else None)
+    if first is None:
+        return "died abruptly"
+    if first < 0:
+        try:
+            return f"was killed by {signal.Signals(-first).name}"
+        except ValueError:
+            return f"was killed by signal {-first}"
+    return f"exited with status {first}"
+
+
+def _unfinished(chunks, left) -> str:
+    """``3 of 10 chunks, windows 32-95, were not fitted (the finished ones are cached)``."""
+    left = sorted(left)
+    return (f"{len(left)} of {len(chunks)} chunks, windows {chunks[left[0]][0]}-{chunks[left[-1]][1] - 1}, were "
+            "not fitted (the finished ones are cached)") if left else "every chunk was fitted"
+
+
+#: Seconds an existing Dask scheduler may have no worker before the recording's estimate is abandoned
+#: (a killed worker without a nanny is not restarted: its tasks would wait for ever).
+DASK_NO_WORKER_SECONDS = 60.0
 
 
 def _run_dask(recording, job, chunks, todo, done, scheduler, workers):
+    """The chunks as tasks on Dask distributed: a ``LocalCluster`` of ``workers`` processes started for
+    this call, or the existing scheduler at ``scheduler``.
+
+    A task whose workers died (``distributed.KilledWorker``: the scheduler gives up after
+    ``distributed.scheduler.allowed-failures`` deaths, 3 by default, each time on another worker), or a
+    scheduler left without workers for :data:`DASK_NO_WORKER_SECONDS`, raises
+    :class:`~ecogsteer.errors.WorkerError` naming the recording and the windows; finished chunks stay cached.
+    """
+    import time
+
     import dask
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client, KilledWorker, LocalCluster, wait
+
+    from ..errors import WorkerError
 
     cluster = None
     with dask.config.set({"distributed.worker.daemon": False}):
         if scheduler:
-            client = Client(scheduler)
+            try:
+                client = Client(scheduler, timeout="20s")
+            except (OSError, TimeoutError) as exc:
+                raise WorkerError(f"{recording.name}: cannot reach the Dask scheduler {scheduler} ({exc})") from None
         else:
             cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True, host="127.0.0.1",
                                    dashboard_address=None, silence_logs=logging.WARNING)
@@ -554,9 +629,32 @@ def _run_dask(recording, job, chunks, todo, done, scheduler, workers):
         try:
             rec_f, job_f = client.scatter([recording, job], broadcast=True)
             futs = {client.submit(fit_chunk, rec_f, job_f, *chunks[c], pure=False): c for c in todo}
-            for fut in as_completed(futs):
-                done(futs.pop(fut), fut.result())  # popped: a finished future holds its result
-                fut.release()
+            alone = None  # since when the scheduler has had no worker
+            while futs:
+                try:
+                    with client.as_current():  # (wait uses the current client: ours, not another in this process)
+                        finished = wait(list(futs), timeout=5.0, return_when="FIRST_COMPLETED").done
+                except TimeoutError:
+                    finished = ()
+                for fut in finished:
+                    c = futs.pop(fut)
+                    try:
+                        res = fut.result()
+                    except KilledWorker:
+                        i0, i1 = chunks[c]
+                        raise WorkerError(
+                            f"{recording.name}: the Dask workers that fitted windows {i0}-{i1 - 1} died (killed, "
+                            "e.g. by SIGKILL or for memory; the scheduler stopped retrying the task after its "
+                            f"allowed failures); {_unfinished(chunks, [c, *futs.values()])}") from None
+                    done(c, res)  # popped: a finished future holds its result
+                    fut.release()
+                if not finished:
+                    n_workers = len(client.scheduler_info().get("workers", {}))
+                    alone = None if n_workers else (alone or time.monotonic())
+                    if alone is not None and time.monotonic() - alone > DASK_NO_WORKER_SECONDS:
+                        raise WorkerError(
+                            f"{recording.name}: the Dask scheduler {scheduler or cluster.scheduler_address} has had "
+                            f"no worker for {DASK_NO_WORKER_SECONDS:g} s; {_unfinished(chunks, futs.values())}")
         finally:
             client.close()
             if cluster is not None:

@@ -105,7 +105,8 @@ is optional and has defaults::
     layout = "flat"            # or "bids": --out is a BIDS root, results in derivatives/ecogsteer/sub-*/...
 
     [cohort]
-    parallel = "serial"        # or "dask" (LocalCluster, or --scheduler ADDRESS)
+    parallel = "serial"        # or "processes" (workers forked local processes), or "dask" (a LocalCluster
+                               # of workers processes, or the existing cluster of --scheduler ADDRESS)
     workers = 2
     chunk_windows = 32
     fail_fast = false          # true: stop at the first recording that fails (the CLI's --fail-fast);
@@ -671,9 +672,10 @@ class CohortSpec:
     _where: str = field(default="[cohort]", repr=False)
 
     def __post_init__(self):
-        _check_type(self._where, "parallel", self.parallel, (str,), '"serial" or "dask"')
-        if self.parallel not in ("serial", "dask"):
-            raise PipelineError(f'{self._where}: parallel must be "serial" or "dask", got {show(self.parallel)}')
+        _check_type(self._where, "parallel", self.parallel, (str,), '"serial", "processes" or "dask"')
+        if self.parallel not in ("serial", "processes", "dask"):
+            raise PipelineError(f'{self._where}: parallel must be "serial", "processes" or "dask", got '
+                                f'{show(self.parallel)}')
         for k in ("workers", "chunk_windows"):
             v = getattr(self, k)
             _check_type(self._where, k, v, (int,), "a positive integer")

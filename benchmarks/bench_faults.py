@@ -119,8 +119,10 @@ def run(n: int = N_RECORDINGS, n_dask: int = N_DASK) -> list[Row]:
             out_rows.append(row)
             md.append(text)
             print(f"  {row.note}", flush=True)
+    load = ", ".join(f"{v:.1f}" for v in os.getloadavg())
     (HERE / "faults.md").write_text(
-        "# Faults at scale\n\n" + __doc__.split("\n\n")[1].replace("\n", " ") + "\n\n" + "\n\n".join(md) + "\n")
+        "# Faults at scale\n\n" + __doc__.split("\n\n")[1].replace("\n", " ") + f" Load average at the end: {load}."
+        + "\n\n" + "\n\n".join(md) + "\n")
     return out_rows
 
 

@@ -150,3 +150,45 @@ def test_a_killed_worker_stops_the_pool_under_a_sigterm_handler_that_raises(monk
         signal.signal(signal.SIGTERM, old)
     assert str(e.value).startswith("r.edf: a worker process was killed by SIGKILL while fitting its windows; ")
     assert 0 not in got and str(e.value).endswith("were not fitted (the finished ones are cached)")
+
+
+@pytest.mark.timeout(TIMEOUT)
+def test_a_dask_scheduler_without_workers_fails_the_recordings_instead_of_hanging(tmp_path, capsys, monkeypatch):
+    """An existing scheduler whose workers are gone (killed without a nanny to restart them): each recording
+    waits DASK_NO_WORKER_SECONDS (here 2 s), then is a failure row; with all of them failed, nothing is
+    published (status 2)."""
+    distributed = pytest.importorskip("distributed")
+    from ecogsteer.pipeline import batch
+
+    monkeypatch.setattr(batch, "DASK_NO_WORKER_SECONDS", 2.0)
+    c = cf.make_cohort(tmp_path, 2, faults=(), seconds=(12, 12), channels=(8, 8), seed=4, parallel="serial")
+    out = tmp_path / "out"
+    with distributed.LocalCluster(n_workers=0, processes=True, host="127.0.0.1", dashboard_address=None) as cluster:
+        rc, err, _ = cli(["run", c.pipeline, "--out", out, "--no-progress", "--scheduler", cluster.scheduler_address],
+                         capsys)
+    assert rc == 2
+    last = [ln for ln in err if ln.startswith("ecogsteer: error:")]
+    assert len(last) == 1 and "none of the 2 recordings could be analysed" in last[0]
+    for name in c.names:
+        assert (f"{name} (estimate: {name}.edf: the Dask scheduler {cluster.scheduler_address} has had no worker "
+                "for 2 s; none of its windows was fitted)") in last[0]
+    assert not out.exists() or not [p for p in out.rglob("*") if ".cache" not in p.parts]
+
+
+@pytest.mark.timeout(TIMEOUT)
+def test_a_plain_edf_that_lies_about_its_rate_is_analysed_at_the_stated_rate(tmp_path, capsys):
+    """Plain EDF has no record times: a record duration of 2 s for records of 1 s cannot be told from the file.
+    The honest outcome: it is analysed at the stated 64 Hz (twice as long), its onset mark where it was
+    written, and nothing crashes (documented in docs/contracts.md, "Faults a cohort survives")."""
+    c = cf.make_cohort(tmp_path, 2, faults=(), seconds=(16, 16), channels=(8, 8), seed=5, parallel="serial")
+    path = tmp_path / f"{c.names[1]}.edf"
+    cf.lie_about_rate(path)
+    with open(path, "r+b") as fh:  # the reserved field: "EDF+C" -> blank, a plain EDF
+        fh.seek(192)
+        fh.write(b" " * 44)
+    out = tmp_path / "out"
+    rc, err, _ = cli(["run", c.pipeline, "--out", out, "--no-progress"], capsys)
+    assert rc == 0, err
+    true, lied = (json.loads((out / n / "estimation.json").read_text())["recording"] for n in c.names)
+    assert (true["sfreq"], true["duration"]) == (128.0, 16.0)
+    assert (lied["sfreq"], lied["duration"]) == (64.0, 32.0)

@@ -11,6 +11,11 @@ preprocessing, window grid, estimator settings, ecogsteer version).  A run
 that was interrupted or is repeated loads the finished chunks and computes
 only the rest; since each chunk is a deterministic function of its inputs,
 serial, parallel and resumed runs give identical arrays.
+
+A worker that dies while it fits a chunk (a local worker process killed by a
+signal, a Dask task whose workers died, a Dask scheduler left without
+workers) raises :class:`~ecogsteer.errors.WorkerError` naming the recording,
+how it died and the windows not fitted; the chunks finished before are cached.
 """
 
 from __future__ import annotations
@@ -627,7 +632,12 @@ def _run_dask(recording, job, chunks, todo, done, scheduler, workers):
                                    dashboard_address=None, silence_logs=logging.WARNING)
             client = Client(cluster)
         try:
-            rec_f, job_f = client.scatter([recording, job], broadcast=True)
+            where = scheduler or cluster.scheduler_address
+            try:
+                rec_f, job_f = client.scatter([recording, job], broadcast=True, timeout=DASK_NO_WORKER_SECONDS)
+            except TimeoutError:  # ("No valid workers found")
+                raise WorkerError(f"{recording.name}: the Dask scheduler {where} has had no worker for "
+                                  f"{DASK_NO_WORKER_SECONDS:g} s; none of its windows was fitted") from None
             futs = {client.submit(fit_chunk, rec_f, job_f, *chunks[c], pure=False): c for c in todo}
             alone = None  # since when the scheduler has had no worker
             while futs:
@@ -653,8 +663,8 @@ def _run_dask(recording, job, chunks, todo, done, scheduler, workers):
                     alone = None if n_workers else (alone or time.monotonic())
                     if alone is not None and time.monotonic() - alone > DASK_NO_WORKER_SECONDS:
                         raise WorkerError(
-                            f"{recording.name}: the Dask scheduler {scheduler or cluster.scheduler_address} has had "
-                            f"no worker for {DASK_NO_WORKER_SECONDS:g} s; {_unfinished(chunks, futs.values())}")
+                            f"{recording.name}: the Dask scheduler {where} has had no worker for "
+                            f"{DASK_NO_WORKER_SECONDS:g} s; {_unfinished(chunks, futs.values())}")
         finally:
             client.close()
             if cluster is not None:

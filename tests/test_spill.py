@@ -1,5 +1,7 @@
 """Recordings longer than memory: per-window results kept on disk (``spill_dir``) give the in-memory result."""
 
+import os
+import signal
 import zipfile
 
 import numpy as np
@@ -168,6 +170,30 @@ def test_reed_radii_of_resolved_windows_on_worker_processes(raw, tmp_path, monke
         assert res.long_memory_unstable[w] == stability_long_memory(res.alpha[w], np.asarray(res.A[w])).measure
     serial = estimate_recording(raw, parallel="serial", **kw)
     np.testing.assert_array_equal(res.reed_radius, serial.reed_radius)
+
+
+_PARENT = os.getpid()
+_REED_RADII = E._reed_radii
+
+
+def _killed_reed_radii(alpha, A):
+    """``_reed_radii`` in the parent; a worker process (forked) kills itself with SIGKILL."""
+    if os.getpid() != _PARENT:
+        os.kill(os.getpid(), signal.SIGKILL)
+    return _REED_RADII(alpha, A)
+
+
+def test_a_worker_killed_while_it_computes_verdicts_is_named(raw, monkeypatch):
+    """Issue 22: a worker process killed in the verdicts' pool is a WorkerError naming the recording (a row of
+    a cohort's failures table), not the pool's bare BrokenProcessPool."""
+    from ecogsteer.errors import WorkerError
+
+    monkeypatch.setattr(E, "_VERDICTS_PER_PROCESS", 1)
+    monkeypatch.setattr(E, "_DISK_BLOCK", 5 * 3 * 3 * 8)
+    monkeypatch.setattr(E, "_reed_radii", _killed_reed_radii)
+    with pytest.raises(WorkerError, match="a worker process died abruptly while computing the stability verdicts"):
+        estimate_recording(raw, window=0.5, chunk_windows=7, progress=False, history=0.5, coupling="ls",
+                           parallel="auto", workers=2)
 
 
 def test_runs_spill_into_their_own_folders_and_a_failure_leaves_none(raw, tmp_path, monkeypatch):

@@ -543,6 +543,8 @@ def as_estimation_result(est: dict, recording: Recording, job, settings: dict,
     reed = np.array(est["reed_radius"], dtype=float)
     lm = np.array(est["long_memory_unstable"], dtype=float)
 
+    from concurrent.futures.process import BrokenProcessPool
+
     pool = []  # made at the first block large enough to share
 
     def verdicts(ws, A_ws):  # the stability verdicts of windows ws for their chosen modes
@@ -551,8 +553,15 @@ def as_estimation_result(est: dict, recording: Recording, job, settings: dict,
             if not pool:
                 pool.append(process_pool(workers))
             split = np.array_split(np.arange(len(ws)), parts)
-            reed[ws] = np.concatenate(list(pool[0].map(_reed_radii, [alpha[ws[s]] for s in split],
-                                                       [A_ws[s] for s in split])))
+            try:
+                reed[ws] = np.concatenate(list(pool[0].map(_reed_radii, [alpha[ws[s]] for s in split],
+                                                           [A_ws[s] for s in split])))
+            except BrokenProcessPool:
+                from ..errors import WorkerError
+
+                raise WorkerError(f"{recording.name}: a worker process died abruptly while computing the "
+                                  "stability verdicts of its windows with two modes of alpha (the window fits "
+                                  "are cached)") from None
         else:
             reed[ws] = _reed_radii(alpha[ws], A_ws)
         for w, A_w in zip(ws, A_ws):

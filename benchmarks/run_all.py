@@ -55,6 +55,7 @@ def main():
     if (HERE / "bench_estimation.py").exists() and importlib.util.find_spec("bench_estimation"):
         names.append("bench_estimation")
     names.append("bench_scaling")  # after bench_estimation: its duration curve uses the recording runs
+    names.append("bench_faults")  # a cohort with faults injected (issue 22): throughput and peak memory
     rows = []
     for name in names:
         print(f"--- {name}", flush=True)
@@ -75,6 +76,9 @@ def main():
     scaling = HERE / "scaling.md"
     if scaling.exists():  # the cost curves (bench_scaling), with the figure beside them
         md += "\n### Cost curves\n\n" + scaling.read_text().split("\n", 2)[2].strip() + "\n"
+    faults = HERE / "faults.md"
+    if faults.exists():  # the cohort with faults injected (bench_faults), its failure rows
+        md += "\n### Faults at scale\n\n" + faults.read_text().split("\n", 2)[2].strip() + "\n"
     path = ROOT / "benchmarks" / "results.md"
     path = atomic_write_text(path, _with_history(md, path.read_text() if path.exists() else ""))
     print(f"\nwrote {path.relative_to(ROOT)} ({elapsed:.0f} s)")

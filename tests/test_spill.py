@@ -238,3 +238,24 @@ def test_estimate_inside_a_daemonic_pool_worker_runs_serially(raw, monkeypatch):
         got = pool.apply(_estimate_in_a_daemon, (raw,))
     ref = estimate_recording(raw, window=0.5, chunk_windows=7, progress=False, history=0.5, parallel="serial")
     np.testing.assert_array_equal(got, ref.reed_radius)
+
+
+def test_a_full_disk_while_spilling_is_one_line_and_leaves_no_folder(raw, tmp_path):
+    """A write of the windows' results that fails (here a file-size limit below the first field's file)
+    is an OutputError saying so, not a raw OSError; the spill folder is removed."""
+    import resource
+
+    from ecogsteer.errors import OutputError
+
+    old = resource.getrlimit(resource.RLIMIT_FSIZE)
+    handler = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # the write fails with EFBIG instead of a signal
+    resource.setrlimit(resource.RLIMIT_FSIZE, (1024, old[1]))
+    try:
+        with pytest.raises(OutputError, match=r"cannot write the windows' results to .*: the file is larger "
+                                              r"than allowed"):
+            estimate_recording(raw, spill_dir=tmp_path, window=0.5, chunk_windows=7, progress=False,
+                               history=0.5, t_max=12.0)
+    finally:
+        resource.setrlimit(resource.RLIMIT_FSIZE, old)
+        signal.signal(signal.SIGXFSZ, handler)
+    assert list(tmp_path.iterdir()) == []

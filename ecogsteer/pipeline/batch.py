@@ -237,6 +237,19 @@ class _Spill:
         self.sparse: dict = {}  # chunk -> {field: (shape, dtype)}
 
     def add(self, c: int, res: dict) -> None:
+        try:
+            self._add(c, res)
+        except OSError as exc:  # a full disk while the run lasts: one line, as every other write says it
+            raise self._error(exc) from None
+
+    def _error(self, exc: OSError):
+        from ..atomic import _cause
+        from ..errors import OutputError
+
+        return OutputError(f"cannot write the windows' results to {self.folder} (kept on disk while the run "
+                           f"lasts): {_cause(exc)}")
+
+    def _add(self, c: int, res: dict) -> None:
         i0, i1 = self.chunks[c]
         if not self.files:
             for k, v in res.items():
@@ -260,6 +273,12 @@ class _Spill:
 
     def finish(self) -> dict:
         """The fields as read-only memory maps (:func:`numpy.load` ``mmap_mode="r"``) of their files."""
+        try:
+            return self._finish()
+        except OSError as exc:
+            raise self._error(exc) from None
+
+    def _finish(self) -> dict:
         if len(self.sparse) != len(self.chunks):
             raise RuntimeError(f"{len(self.chunks) - len(self.sparse)} chunks never arrived")
         out = {k: np.load(path, mmap_mode="r") for k, (path, *_) in self.files.items()}

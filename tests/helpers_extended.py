@@ -10,9 +10,13 @@
 
 import mpmath
 import numpy as np
+import pytest
 
 LD = np.longdouble
 EXTENDED = np.finfo(LD).eps < 1e-18
+#: Tests whose reference is the long-double replay: on a platform where long double is float64 it cannot
+#: check anything, so they skip saying so.
+needs_ld = pytest.mark.skipif(not EXTENDED, reason="np.longdouble is not an extended type on this platform")
 
 
 def _ld_weights(alpha, n_terms):

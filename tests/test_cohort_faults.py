@@ -84,8 +84,8 @@ def test_a_worker_killed_on_an_existing_dask_cluster(tmp_path, capsys):
     """``--scheduler ADDRESS`` of a running cluster (a LocalCluster of 2 worker processes whose scheduler
     retries no task: allowed-failures = 0); a worker killed while it fits a chunk of one recording makes that
     recording a failure row, the others finish on the workers the nanny restarts."""
-    dask = pytest.importorskip("dask")
-    distributed = pytest.importorskip("distributed")
+    import dask  # a dependency (dask[distributed] in pyproject.toml): its absence is an error, not a skip
+    import distributed
 
     c = cf.make_cohort(tmp_path, 3, faults=("sigkill",), seconds=(20, 24), channels=(8, 8), seed=3, parallel="serial")
     out = tmp_path / "out"
@@ -157,7 +157,7 @@ def test_a_dask_scheduler_without_workers_fails_the_recordings_instead_of_hangin
     """An existing scheduler whose workers are gone (killed without a nanny to restart them): each recording
     waits DASK_NO_WORKER_SECONDS (here 2 s), then is a failure row; with all of them failed, nothing is
     published (status 2)."""
-    distributed = pytest.importorskip("distributed")
+    import distributed
     from ecogsteer.pipeline import batch
 
     monkeypatch.setattr(batch, "DASK_NO_WORKER_SECONDS", 2.0)

@@ -19,9 +19,8 @@ from ecogsteer.io.results import read_steering, write_steering
 from ecogsteer.core.steering import achieved_loop, diagnose
 
 from helpers_core import brute_transition, psi
-from helpers_extended import EXTENDED, ld_growth, ld_simulate, mp_min_energy
+from helpers_extended import ld_growth, ld_simulate, mp_min_energy, needs_ld
 
-needs_ld = pytest.mark.skipif(not EXTENDED, reason="np.longdouble is not an extended type on this platform")
 
 
 def seizure_pair(T=1000):

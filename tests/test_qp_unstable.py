@@ -15,10 +15,9 @@ from ecogsteer.core.model import DTLFON, stability_long_memory
 from ecogsteer.core.problem import QPConstraints, SteeringProblem
 from ecogsteer.core.steering import achieved_loop, diagnose, input_projector
 
-from helpers_extended import EXTENDED, ld_growth, ld_simulate
+from helpers_extended import ld_growth, ld_simulate, needs_ld
 from test_design_unstable import unstable_full
 
-needs_ld = pytest.mark.skipif(not EXTENDED, reason="np.longdouble is not an extended type on this platform")
 
 
 def law_args(pr):

@@ -18,9 +18,8 @@ from ecogsteer.core.problem import SteeringProblem
 from ecogsteer.core.verify import simulate_dd, verify
 from ecogsteer.io.results import read_steering, write_steering
 
-from helpers_extended import EXTENDED, ld_simulate
+from helpers_extended import EXTENDED, ld_simulate, needs_ld
 
-needs_ld = pytest.mark.skipif(not EXTENDED, reason="np.longdouble is not an extended type on this platform")
 
 
 def ld_error(pr, r, law=True):

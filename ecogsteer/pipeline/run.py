@@ -667,6 +667,7 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
     """
     from ..core.design import horizon_sweep, steer
     from ..io.results import write_steering
+    from .control import _finite
     from ..viz import rerun as rrv
 
     stages: list[_Stage] = []
@@ -802,7 +803,8 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
                     if rec_name:
                         _note_predictability(result, selected[rec_name]["ictal" if _spec.reverse else "pre"])
                     if _spec.sweep:
-                        result.summary["horizon_sweep"] = _sweep_rows(horizon_sweep(problem))
+                        # NaN as null in summary.json: a horizon that was not designed (skipped, failed)
+                        result.summary["horizon_sweep"] = _finite(horizon_sweep(problem).to_dict("records"))
                     folder = stage_dir if single else confine(stage_dir, name)
                     files = write_steering(folder, result)
                     run["steering"][name] = {k: result.summary[k] for k in (
@@ -923,12 +925,6 @@ def _control_one(p: Pipeline, name: str, er: dict, stage_dir: Path, run: dict, s
     rrv.log_control(stream, data, root=rrv._root(name), sfreq=analysis.sfreq)
     er["control_analysis"] = analysis  # for the statistics across recordings (dropped with the recording)
     return data
-
-
-def _sweep_rows(table) -> list[dict]:
-    """The rows of a horizon sweep for ``summary.json`` (NaN as null: a horizon that was not designed)."""
-    return [{k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in r.items()}
-            for r in table.to_dict("records")]
 
 
 def _cohort_onset_zone(p: Pipeline, est_results: dict, stage_dir: Path, run: dict) -> dict:

@@ -253,3 +253,22 @@ def test_horizon_sweep_rows_are_full_designs_and_say_what_was_skipped():
         assert ld_error(dataclasses.replace(pr, horizon=int(T)), r, law=False) <= 1e-8
     with pytest.raises(ValueError, match="no sampling rate"):
         horizon_sweep(dataclasses.replace(pr, sfreq=None))
+
+
+def test_horizon_sweep_takes_the_problems_own_horizon_from_its_result(monkeypatch):
+    import dataclasses
+
+    import ecogsteer.core.design as D
+
+    net = DTLFON([0.6, 0.4], [[-0.2, 0.05], [0.0, -0.3]])
+    pr = SteeringProblem(net, DTLFON([0.7, 0.5], [[-0.3, 0.0], [0.1, -0.2]]), x0=[1.0, -1.0], xd=[0.5, 0.5],
+                         horizon=40, sfreq=200.0)
+    r = steer(pr)
+    designed = []
+    real = D.steer
+    monkeypatch.setattr(D, "steer", lambda p: designed.append(p.horizon) or real(p))
+    sw = D.horizon_sweep(pr, (0.05, 0.2), result=r)
+    assert designed == [10]                                # 0.2 s = 40 steps: the result given
+    assert sw["final_error_relative"].iloc[1] == r.summary["final_error_relative"]
+    assert sw["final_error_relative"].iloc[0] == real(dataclasses.replace(pr, horizon=10)).summary[
+        "final_error_relative"]

@@ -584,7 +584,8 @@ SWEEP_SECONDS = (0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0)
 SWEEP_MAX_WORK = 20_000_000
 
 
-def horizon_sweep(problem: SteeringProblem, seconds=SWEEP_SECONDS, *, max_work: int = SWEEP_MAX_WORK):
+def horizon_sweep(problem: SteeringProblem, seconds=SWEEP_SECONDS, *, max_work: int = SWEEP_MAX_WORK,
+                  result: SteeringResult | None = None):
     """Steer ``problem`` over each horizon of ``seconds``: how the verified final error grows with the horizon.
 
     Each horizon ``T = round(s · sfreq)`` is a full :func:`steer` of the same
@@ -601,6 +602,9 @@ def horizon_sweep(problem: SteeringProblem, seconds=SWEEP_SECONDS, *, max_work: 
         With ``sfreq`` (horizons in seconds need the sampling rate).
     seconds : sequence of float
     max_work : int
+    result : SteeringResult, optional
+        :func:`steer` of ``problem`` itself, already computed: the horizon
+        equal to its own is taken from it instead of designed again.
 
     Returns
     -------
@@ -641,7 +645,8 @@ def horizon_sweep(problem: SteeringProblem, seconds=SWEEP_SECONDS, *, max_work: 
             rows.append(row)
             continue
         try:
-            s_ = steer(dataclasses.replace(problem, horizon=T)).summary
+            s_ = (result.summary if result is not None and T == result.problem.horizon else
+                  steer(dataclasses.replace(problem, horizon=T)).summary)
         except (EcogsteerError, ValueError, MemoryError) as exc:
             row.update(status="failed", note=str(exc).splitlines()[0][:300])
             rows.append(row)

@@ -804,7 +804,7 @@ def _run(p: Pipeline, out: Path, stage_dir: Path, *, mode, url, parallel, schedu
                         _note_predictability(result, selected[rec_name]["ictal" if _spec.reverse else "pre"])
                     if _spec.sweep:
                         # NaN as null in summary.json: a horizon that was not designed (skipped, failed)
-                        result.summary["horizon_sweep"] = _finite(horizon_sweep(problem).to_dict("records"))
+                        result.summary["horizon_sweep"] = _finite(horizon_sweep(problem, result=result).to_dict("records"))
                     folder = stage_dir if single else confine(stage_dir, name)
                     files = write_steering(folder, result)
                     run["steering"][name] = {k: result.summary[k] for k in (

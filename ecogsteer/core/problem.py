@@ -379,8 +379,18 @@ def _with_arrays(d: dict, path: Path) -> dict:
     return d
 
 
-def problem_to_dict(problem: SteeringProblem) -> dict:
-    """The contract's dictionary form of a problem (inverse of :func:`problem_from_dict`)."""
+def _arrays_of(problem: SteeringProblem) -> dict:
+    """The problem's arrays by their names in the contract, :data:`ARRAY_KEYS` (``"network.A"`` …)."""
+    net = problem.network
+    return dict(zip(ARRAY_KEYS, (net.alpha, net.A, net.B, problem.alpha_d, problem.A_d, problem.x0, problem.xd)))
+
+
+def problem_to_dict(problem: SteeringProblem, arrays: bool = True) -> dict:
+    """The contract's dictionary form of a problem (inverse of :func:`problem_from_dict`).
+
+    ``arrays=False`` leaves out :data:`ARRAY_KEYS` (and the sections they
+    leave empty): the form of a file whose arrays are in an ``.npz``.
+    """
     c = problem.constraints
     cons = {k: getattr(c, k) for k in ("u_max", "u_tilde_max", "x_max") if getattr(c, k) is not None}
     if cons or c.objective != "u":
@@ -390,11 +400,11 @@ def problem_to_dict(problem: SteeringProblem) -> dict:
         "horizon": problem.horizon,
         "memory": "full" if problem.memory is None else problem.memory,
         "method": problem.method,
-        "network": {"alpha": problem.network.alpha.tolist(), "A": problem.network.A.tolist(),
-                    "B": problem.network.B.tolist()},
-        "target": {"alpha": problem.alpha_d.tolist(), "A": problem.A_d.tolist()},
-        "state": {"x0": problem.x0.tolist(), "xd": problem.xd.tolist()},
     }
+    if arrays:
+        for key, a in _arrays_of(problem).items():
+            section, name = key.split(".")
+            d.setdefault(section, {})[name] = a.tolist()
     if problem.tolerance != DEFAULT_TOLERANCE:
         d["tolerance"] = problem.tolerance
     if problem.sfreq is not None:
@@ -463,21 +473,15 @@ def write_problem(path, problem: SteeringProblem, *, arrays="auto") -> Path:
     path = Path(path)
     if arrays not in ("auto", True, False):
         raise ProblemError(f'arrays must be "auto", True or False, got {arrays!r}')
-    d = problem_to_dict(problem)
     if path.suffix.lower() not in (".json", ".toml"):
         raise ProblemError(f"{path}: unsupported problem format (use .toml or .json)")
-    if arrays is True or (arrays == "auto" and problem.network.n > INLINE_CHANNELS):
+    separate = arrays is True or (arrays == "auto" and problem.network.n > INLINE_CHANNELS)
+    d = problem_to_dict(problem, arrays=not separate)
+    if separate:
         from ..atomic import atomic_savez
 
         npz = path.with_suffix(".npz")
-        net = problem.network
-        members = dict(zip(ARRAY_KEYS, (net.alpha, net.A, net.B, problem.alpha_d, problem.A_d, problem.x0,
-                                        problem.xd)))
-        for key in ARRAY_KEYS:
-            section, name = key.split(".")
-            del d[section][name]
-        atomic_savez(npz, **members)
-        d = {k: v for k, v in d.items() if v != {}}  # sections whose every key moved to the .npz
+        atomic_savez(npz, **_arrays_of(problem))
         d = {"name": d.pop("name"), "arrays": npz.name, **d}
     text = json.dumps(d, indent=2) if path.suffix.lower() == ".json" else dumps_toml(d)
     from ..atomic import atomic_write_text

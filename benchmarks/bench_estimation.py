@@ -17,6 +17,10 @@ default BLAS/FFT threads; the entry points choose their own thread counts).
    (``_reduced(method="qr")``: Householder triangles): same grid argmin, α
    within the search tolerance, same intervals (within their tolerance), same
    ambiguity flags.  No published profile estimator: no baseline.
+   **The default estimator** (issues 20 and 23), one window n = 128, K = 512
+   with 512 samples of history, one thread: ``fit_window`` with its defaults
+   (coupling ``"auto"``, holdout and skill) ≤ 50 ms, and its ratio to least
+   squares; the wavelet estimator's time on the same window is reported.
 3. **A whole recording, end to end**: a synthetic 128-channel EDF at 512 Hz,
    1 hour, written once to the temporary directory (minute by minute, reused
    by later runs), is estimated by the command line,
@@ -28,7 +32,7 @@ default BLAS/FFT threads; the entry points choose their own thread counts).
    process per CPU side by side as the workers run them, scaled to all
    windows on the workers; also in one process alone) and the part outside
    the fits.
-   Profile: ≤ 60 s, peak < 2 GB, outside ≤ 15 %; wavelet: ≤ 20 s.  A
+   Profile: ≤ 100 s, peak < 2 GB, outside ≤ 15 %; wavelet: ≤ 25 s (issue 23).  A
    10-minute run of each gives the duration curve (``bench_scaling``); with
    ``ECOGSTEER_BENCH_LONG=1`` a 4-hour run too (streaming: the ratio 4 h / 1 h
    and the peak memory).
@@ -64,8 +68,10 @@ from ecogsteer.estimation.window import fit_window  # noqa: E402
 
 #: Synthetic recording: channels, sampling rate (Hz), duration (s) of the full and the quick run.
 N_CHANNELS, SFREQ, FULL_S, QUICK_S = 128, 512.0, 3600, 600
-#: Targets of issue 14 (seconds for the whole hour, bytes, share outside the fits, one profile window).
-PROFILE_TARGET_S, WAVELET_TARGET_S, PEAK_TARGET_B, OUTSIDE_TARGET, WINDOW_TARGET_S = 60.0, 20.0, 2 * 1024**3, 0.15, 0.025
+#: Targets: the whole hour (issue 23: 100 s profile, 25 s wavelet, on 2 cores), bytes, share outside the fits,
+#: one profile window n = 64, K = 2048 (issue 14), one default-estimator window n = 128, K = 512 (issue 23).
+PROFILE_TARGET_S, WAVELET_TARGET_S, PEAK_TARGET_B, OUTSIDE_TARGET, WINDOW_TARGET_S = 100.0, 25.0, 2 * 1024**3, 0.15, 0.025
+DEFAULT_WINDOW_TARGET_S = 0.050
 #: Results of the recording runs, by (estimator, seconds), for bench_scaling's duration curve.
 RECORDING_RUNS: dict = {}
 
@@ -175,9 +181,10 @@ def bench_coupling(say):
     """
     x = np.random.default_rng(7).standard_normal((1024, 128)).cumsum(axis=0)
     hist, win = x[:512], x[512:]
-    times = {k: [] for k in ("auto", "ls", "auto0", "ls0")}
+    times = {k: [] for k in ("auto", "ls", "auto0", "ls0", "wavelet")}
     kw = {"auto": dict(coupling="auto"), "ls": dict(coupling="ls"),
-          "auto0": dict(coupling="auto", holdout=0), "ls0": dict(coupling="ls", holdout=0)}
+          "auto0": dict(coupling="auto", holdout=0), "ls0": dict(coupling="ls", holdout=0),
+          "wavelet": dict(estimator="wavelet")}
     with threadpool_limits(1):
         for k in kw:
             fit_window(win, history=hist, **kw[k])  # warm-up
@@ -197,6 +204,13 @@ def bench_coupling(say):
                 f"{_fmt_spread(np.array(times['ls']))} (both with the held-out skill against persistence, linear "
                 f"extrapolation, the uncoupled model and a ridge VAR(1)); without the held-out part "
                 f"{med['auto0'] * 1e3:.0f} vs {med['ls0'] * 1e3:.0f} ms ({r0:.2f}x); load average "
+                f"{os.getloadavg()[0]:.1f}"),
+            Row("default estimator, one window n=128, K=512 (issue 23)", None, med["auto"],
+                f"≤ {DEFAULT_WINDOW_TARGET_S * 1e3:.0f} ms (1 thread)", med["auto"] <= DEFAULT_WINDOW_TARGET_S,
+                f"fit_window defaults (profile orders with interval and modes, coupling auto, holdout 0.2 with the "
+                f"skill against four predictors), 512 samples of history; median of 9 interleaved runs, 1 thread "
+                f"({_fmt_spread(np.array(times['auto']))}); the wavelet estimator with its defaults on the same window "
+                f"{med['wavelet'] * 1e3:.1f} ms ({_fmt_spread(np.array(times['wavelet']))}); load average "
                 f"{os.getloadavg()[0]:.1f}")]
 
 

@@ -117,6 +117,50 @@ def test_rank_deficient_design_falls_back_to_the_svd():
     np.testing.assert_allclose(d.coupling(D), coef, atol=1e-9)
 
 
+@pytest.mark.parametrize("n,hist", [(3, 0), (12, 40)])
+def test_window_basis_extended_from_its_training_part_equals_least_squares(n, hist):
+    """The window's basis and residual Grams carried over from its training part (fit_window's holdout split).
+
+    Reference: least squares by ``numpy.linalg.lstsq`` on all rows, and the explicit-residual Grams
+    (``_residual_grams``) and Householder triangles (``method="qr"``) of the window on its own.
+    """
+    x = _walk(300 + hist, n, n)
+    h, w = (x[:hist], x[hist:]) if hist else (None, x)
+    K_tr = 240
+    part = _basis._Design(w[:K_tr], h, None)
+    d = _basis._Design(w, h, None, extends=part)
+    assert d.extension is not None and d.extends is part and d.rank == n
+    X = w[:-1]
+    np.testing.assert_allclose(d.Ur @ d.Ur.T, np.eye(n), atol=1e-13)
+    np.testing.assert_allclose(d.Ur.T @ (d.Ur @ X), X, atol=1e-12 * np.abs(X).max())  # spans the regressors
+    D = np.random.default_rng(3).standard_normal((n, 299))
+    coef = np.linalg.lstsq(X, D.T, rcond=None)[0].T
+    np.testing.assert_allclose(d.coupling(D), coef, rtol=0, atol=1e-10 * np.abs(coef).max())
+    red, red_tr = profile._reduced(d, 2.5, part)
+    alone, _ = profile._reduced(_basis._Design(w, h, None), 2.5)
+    tri, tri_tr = profile._reduced(d, 2.5, part, method="qr")
+    grid = profile.profile_grid(2.5)
+    for got, ref in ((red, alone), (red, tri), (red_tr, tri_tr)):
+        np.testing.assert_allclose(got.rss_grid(grid), ref.rss_grid(grid), rtol=1e-11)
+    for a in (0.0, 0.7, 1.9):  # against the residual of lstsq of the exact difference
+        Da = d.diff(np.full(n, a))
+        r = Da - np.linalg.lstsq(X, Da.T, rcond=None)[0].T @ X.T
+        np.testing.assert_allclose(red.rss(np.full(n, a), np.arange(n)), np.einsum("ik,ik->i", r, r), rtol=1e-10)
+    lam = np.full(n, 3.0 * d.mean_square)  # the penalised profile uses the carried-over projections
+    np.testing.assert_allclose(red.penalised(lam).rss_grid(grid), alone.penalised(lam).rss_grid(grid), rtol=1e-11)
+
+
+def test_window_basis_is_factored_alone_when_the_part_is_rank_deficient():
+    x = _walk(300, 5, 4)
+    x[:240, 4] = x[:240, 3]  # a duplicated channel in the training part only
+    part = _basis._Design(x[:240], None, None)
+    assert part.rank == 4
+    d = _basis._Design(x, None, None, extends=part)
+    assert d.extension is None and d.rank == 5
+    fit = fit_window(x, holdout=0.2, ci=False)
+    assert np.all(np.isfinite(fit.alpha)) and np.isfinite(fit.rel_err_persistence)
+
+
 @pytest.mark.parametrize("K", [8, 64, 513])
 def test_haar_alpha_equals_normalised_transform(K):
     x = _walk(K, 4, K)

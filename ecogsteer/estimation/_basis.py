@@ -120,6 +120,34 @@ def _cholesky_qr2(X: np.ndarray):
     return np.ascontiguousarray(R2i.T @ Q1t), Rit
 
 
+def _extended_basis(part: "_Design", X: np.ndarray):
+    """``Ur``, ``R⁻ᵀ`` and ``Q`` of regressors ``X`` whose first rows are those of ``part`` (its Cholesky QR kept).
+
+    With ``X = [X₀; X₁]``, ``X₀ = U₀ᵀ T₀`` (``U₀ = part.Ur``, ``T₀ = U₀ X₀``):
+    ``X = diag(U₀ᵀ, I) S`` with ``S = [T₀; X₁]`` of ``n + m`` rows only, and
+    the Householder QR ``S = Q [R; 0]`` gives the orthonormal basis
+    ``Urᵀ = diag(U₀ᵀ, I) Q[:, :n]`` with ``Ur X = R``.  ``Q[:, n:]`` carries a
+    residual of the part into the residual of the whole (see
+    :func:`~ecogsteer.estimation.profile._reduced`): for a row ``e = [e₀, e₁]``,
+    ``‖P⊥e‖² = ‖P₀⊥e₀‖² + ‖[e₀U₀ᵀ, e₁] Q[:, n:]‖²``, a sum of two squares (no
+    cancellation).  None when ``part`` is not a full-rank Cholesky QR prefix of ``X``
+    (the caller factors ``X`` itself).
+    """
+    N0, n = part.X.shape
+    if not part._cholqr or part.rank != n or N0 >= X.shape[0] or not np.array_equal(X[:N0], part.X):
+        return None
+    S = np.vstack([part.Ur @ part.X, X[N0:]])
+    Q, R = sla.qr(S, mode="full", check_finite=False)
+    Rn = R[:n]
+    Ri, info = sla.lapack.dtrtri(Rn, lower=0)
+    if info != 0 or not np.all(np.isfinite(Ri)):  # pragma: no cover (X has more rows than its full-rank part)
+        return None
+    Ur = np.empty((n, X.shape[0]))
+    Ur[:, :N0] = Q[:n, :n].T @ part.Ur
+    Ur[:, N0:] = Q[n:, :n].T
+    return Ur, np.ascontiguousarray(Ri.T), Q
+
+
 class _Design:
     """The regression of one window: ``Δ^{α_i} x_i[k]`` on ``x[k−1]``, ``k = 1 … K−1``.
 
@@ -129,9 +157,16 @@ class _Design:
     :func:`_cholesky_qr2`; otherwise the SVD, with the numerical rank of
     ``numpy.linalg.matrix_rank``), and the FFT of the data, so that the exact
     difference for any orders costs one product and one inverse FFT.
+
+    ``extends``: the design of the window's first samples (its training part,
+    same history and memory).  Its basis is then extended by the remaining rows
+    (:func:`_extended_basis`) instead of factoring all rows again, and the
+    residuals of the part carry over (:attr:`extension`); the part takes its
+    ridge basis from the window's validation fold on the same rows, if made.
     """
 
-    def __init__(self, x: np.ndarray, history: np.ndarray | None, memory: int | None):
+    def __init__(self, x: np.ndarray, history: np.ndarray | None, memory: int | None,
+                 extends: "_Design | None" = None):
         K, n = x.shape
         self.K, self.n = K, n
         self.H = 0 if history is None else history.shape[0]
@@ -144,10 +179,18 @@ class _Design:
         # the linear one aliased by N, y[k] + y[k + N] + …, which is exact there once
         # H + 1 + N >= L + n_terms − 1 (a quarter shorter than L + n_terms − 1 with a window of history)
         self.nfft = sp_fft.next_fast_len(max(L, L + self.n_terms - 2 - self.H), real=True)
-        self.Xf = sp_fft.rfft(full.T, n=self.nfft, axis=-1)  # (n, F), channel-major
+        self._full, self._Xf = full, None
         X = x[:-1]
-        qr = _cholesky_qr2(X)
-        if qr is not None:
+        ext = None if extends is None else _extended_basis(extends, X)
+        qr = _cholesky_qr2(X) if ext is None else None
+        self._cholqr = qr is not None
+        self.extends, self.extension, self._prefix_of = None, None, None
+        if ext is not None:
+            self.rank = n
+            self.Ur, self._C, Q = ext
+            self.extends, self.extension = extends, Q  # Q (n + m, n + m) of _extended_basis
+            extends._prefix_of = self
+        elif qr is not None:
             self.rank = n
             self.Ur, self._C = qr  # (n, K-1), R⁻ᵀ
         else:
@@ -159,6 +202,17 @@ class _Design:
             self._C = Vt[:r] / s[:r, None]  # X⁺ = Vᵣ Sᵣ⁻¹ Uᵣᵀ
         self.X = X
         self._ridge = self._tsvd = self._folds = None
+
+    @property
+    def Xf(self) -> np.ndarray:
+        """``rfft`` of the data with its history on :attr:`nfft` points, ``(n, F)`` channel-major (made once).
+
+        A training part whose differences are taken over its window's rows never needs it.
+        """
+        if self._Xf is None:
+            self._Xf = sp_fft.rfft(self._full.T, n=self.nfft, axis=-1)
+            self._full = None
+        return self._Xf
 
     def kernel_rows(self, alpha) -> np.ndarray:
         """``ψ(α_m, j)`` for ``j < n_terms``, one row per order (any real order)."""
@@ -217,7 +271,11 @@ class _Design:
         if self._ridge is None:
             from .coupling import RidgeBasis
 
-            self._ridge = RidgeBasis(self.X)
+            p = self._prefix_of
+            N = self.X.shape[0]
+            same = [f[2] for f in (p._folds or ()) if f[0] == N] if p is not None else []
+            # the window's fold on the same rows: the same matrix, the same factorisation (bit-identical)
+            self._ridge = same[0] if same and np.array_equal(p.X[:N], self.X) else RidgeBasis(self.X)
         return self._ridge
 
     @property

@@ -240,6 +240,25 @@ def _residual_grams(E: np.ndarray, design: _Design, R: np.ndarray, M: np.ndarray
     np.matmul(R3, R3.transpose(0, 2, 1), out=M)
 
 
+def _extended_grams(P0: np.ndarray, E1: np.ndarray, Q: np.ndarray, M0: np.ndarray, M: np.ndarray, P: np.ndarray):
+    """Grams ``M`` and projections ``P`` of a window from those of its training part (``M0``, ``P0``).
+
+    ``P0`` (m, q, n): the part's projections on its basis; ``E1`` (m q, k₁):
+    the rows of the basis convolutions after the part; ``Q`` (n + k₁, n + k₁)
+    from :func:`~ecogsteer.estimation._basis._extended_basis`.  Then
+    ``[P0ᵢ | E1ᵢ] Q = [Pᵢ | Zᵢ]``: the projections on the window's basis and
+    the part of the residual the new rows add, ``Mᵢ = M0ᵢ + Zᵢ Zᵢᵀ``.  Both
+    terms are Grams of explicitly formed residuals (orthogonal transformations
+    of them), so no cancellation enters, as in :func:`_residual_grams`.
+    """
+    m, q, n = P0.shape
+    W = np.concatenate([P0.reshape(m * q, n), E1], axis=1) @ Q  # (m q, n + k₁)
+    P[...] = W[:, :n].reshape(P.shape)
+    Z = W[:, n:].reshape(m, q, -1)
+    np.matmul(Z, Z.transpose(0, 2, 1), out=M)
+    M += M0
+
+
 def _subtract_projection(E: np.ndarray, Ur: np.ndarray, R: np.ndarray) -> np.ndarray:
     """``R = E − (E Urᵀ) Ur`` in place, the subtraction fused into the second product (BLAS ``dgemm``).
 
@@ -274,11 +293,18 @@ def _reduced(design: _Design, alpha_max: float, train: _Design | None = None,
     few at a time, so that the convolutions (one batched inverse FFT of the
     signal's spectrum times the basis spectra) and the projections stay in cache.
     ``method``: ``"gram"`` (fast, :func:`_residual_grams`) or ``"qr"`` (the
-    reference, :func:`_residual_triangles`).
+    reference, :func:`_residual_triangles`).  With ``"gram"``, a window whose
+    basis extends its training part's (``design.extends is train``, see
+    :func:`~ecogsteer.estimation._basis._extended_basis`) takes its Grams from
+    the training part's: ``M_i = M_i⁰ + Z_i Z_iᵀ`` with
+    ``[Z_i | P_i] = [P_i⁰ | E_i¹] Q`` (``E_i¹``: the rows after the training
+    part), one product with ``n + m`` columns instead of two with ``n``
+    rows over all the window's rows (:func:`_extended_grams`).
     """
     if method not in ("gram", "qr"):
         raise ValueError(f"_reduced: method must be 'gram' or 'qr', got {method!r}")
     factor = _residual_grams if method == "gram" else _residual_triangles
+    extend = method == "gram" and train is not None and design.extends is train
     nodes, _, coeffs = _kernel_basis(design.n_terms, float(alpha_max))
     Bf = _kernel_basis_fft(design.n_terms, float(alpha_max), design.nfft)
     n, q, N = design.n, coeffs.shape[1], design.nfft
@@ -300,6 +326,11 @@ def _reduced(design: _Design, alpha_max: float, train: _Design | None = None,
             mq = (c1 - c0) * q
             np.multiply(design.Xf[c0:c1, None, :], Bf, out=spec[: c1 - c0])
             y = np.fft.irfft(spec[: c1 - c0], n=N, axis=-1, out=conv[: c1 - c0]).reshape(mq, N)
+            if extend:
+                factor(y[:, lo : lo + train.K - 1], train, R_tr[:mq], S_tr[c0:c1], P_tr[c0:c1])
+                _extended_grams(P_tr[c0:c1], y[:, lo + train.K - 1 : lo + K1], design.extension,
+                                S_tr[c0:c1], S[c0:c1], P[c0:c1])
+                continue
             factor(y[:, lo : lo + K1], design, R[:mq], S[c0:c1], P[c0:c1])
             if train is not None:
                 factor(y[:, lo : lo + train.K - 1], train, R_tr[:mq], S_tr[c0:c1], P_tr[c0:c1])

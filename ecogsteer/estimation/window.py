@@ -744,8 +744,8 @@ def fit_window(x, *, estimator: str = "profile", memory=None, history=None,
         raise EstimationError(
             f"holdout={holdout} leaves {K_tr} training and {K - K_tr} test samples for {n} "
             f"channels; at least {n + 2} training samples are needed (use holdout=0 or a longer window)")
-    design = _Design(x, history, mem)
     train = _Design(x[:K_tr], history, mem) if holdout > 0 else None
+    design = _Design(x, history, mem, extends=train)
     red = red_tr = None
     if estimator == "profile":
         red, red_tr = _reduced(design, amax, train)

@@ -145,6 +145,91 @@ def test_forward_validation_and_the_one_standard_error_rule():
         forward_validation(X[:5], T[:5], lams)
 
 
+def ref_forward_sse_channels(X, T, lams, channels):
+    """(F, L, m) validation errors of target ``j`` with own channel ``channels[j]``, by the normal equations."""
+    N, n = X.shape
+    e = ref_cuts(N)
+    out = []
+    for a, b in zip(e[:-1], e[1:]):
+        if a < n + 1 or b <= a:
+            continue
+        sse = np.zeros((len(lams), len(channels)))
+        for li, lam in enumerate(lams):
+            for j, c in enumerate(channels):
+                r = T[a:b, j] - X[a:b] @ ref_ridge_row(X[:a], T[:a, j], c, lam)
+                sse[li, j] = r @ r
+        out.append(sse)
+    return np.array(out)
+
+
+def test_batched_ridge_path_equals_the_rows_one_penalty_at_a_time():
+    """rotated_path (matrix products over λ) against rotated_rows per λ, with targets of any own channel."""
+    rng = np.random.default_rng(11)
+    n, m = 12, 20
+    X = rng.standard_normal((90, n)) @ rng.standard_normal((n, n))
+    X[:, 7] = X[:, 2]  # rank-deficient: λ = 0 is the minimum-norm least squares
+    basis = RidgeBasis(X)
+    ch = rng.integers(0, n, m)
+    Bt = basis.rotate(X.T @ rng.standard_normal((90, m)))
+    lams = np.array([0.0, 1e-3, 2.0, np.inf, 50.0, 0.0, 1e5])
+    C = basis.rotated_path(Bt, lams, ch)
+    assert C.shape == (lams.size, n, m)
+    for li, lam in enumerate(lams):
+        np.testing.assert_allclose(C[li], basis.rotated_rows(Bt, ch, lam), rtol=1e-12, atol=1e-14 * np.abs(C).max())
+    np.testing.assert_array_equal(C[3], 0.0)
+    np.testing.assert_allclose(basis.rotated_path(Bt[:, :n], lams), basis.rotated_path(Bt[:, :n], lams, np.arange(n)))
+
+
+@pytest.mark.parametrize("case", ["n128", "duplicated", "short"])
+def test_forward_validation_equals_the_normal_equations(case):
+    """The fast forward validation against normal equations solved target by target (λ = 0, finite, ∞).
+
+    ``n128``: 128 regressors (the shape of a clinical grid, 300 rows), a few targets through ``channels``
+    (one repeated) and all 128 in the default call; ``duplicated``: one regressor a copy of another;
+    ``short``: the first fold has fewer than ``n + 1`` fitting rows and is left out.
+    """
+    rng = np.random.default_rng({"n128": 12, "duplicated": 13, "short": 14}[case])
+    n, N = {"n128": (128, 300), "duplicated": (8, 120), "short": (8, 16)}[case]
+    X = rng.standard_normal((N, n)) @ (np.eye(n) + 0.3 * rng.standard_normal((n, n)) / np.sqrt(n))
+    if case == "duplicated":
+        X[:, 5] = X[:, 1]
+    T = X @ (0.2 * rng.standard_normal((n, n)) / np.sqrt(n)) + rng.standard_normal((N, n))
+    s2 = np.einsum("ij,ij->", X, X) / X.size
+    lams = np.r_[0.0, 1e-2, 1.0, 30.0, 1e3, np.inf] * s2
+    ch = np.array([0, 5, 64, 127, 5]) if case == "n128" else np.r_[np.arange(n), 1, 5]
+    Tc = T[:, ch] + (0.5 * rng.standard_normal((N, ch.size)) if case == "n128" else 0.0)
+    got = forward_validation(X, Tc, lams, per_fold=True, channels=ch)
+    ref = ref_forward_sse_channels(X, Tc, lams, ch)
+    assert got.shape == ref.shape == ({"n128": 5, "duplicated": 5, "short": 4}[case], lams.size, ch.size)
+    np.testing.assert_allclose(got, ref, rtol=1e-9)
+    full = forward_validation(X, T, lams, per_fold=True)  # the default: target j is channel j
+    assert full.shape == (got.shape[0], lams.size, n)
+    if case != "n128":
+        np.testing.assert_allclose(full, ref[:, :, :n], rtol=1e-9)
+    else:
+        sub = ch[:4]
+        np.testing.assert_allclose(full[:, :, sub], ref_forward_sse_channels(X, T[:, sub], lams, sub), rtol=1e-9)
+    assert choose_penalty(full) == ref_one_se(full)
+
+
+def test_forward_validation_of_stacked_target_sets_in_one_call():
+    """Two target sets side by side with ``channels`` give each set's own call, fold by fold."""
+    rng = np.random.default_rng(15)
+    n, N = 16, 200
+    X = rng.standard_normal((N, n)).cumsum(axis=0)
+    T1, T2 = rng.standard_normal((N, n)), X @ (0.1 * rng.standard_normal((n, n))) + rng.standard_normal((N, n))
+    lams = np.r_[0.0, 10.0, 1e3, 1e5, np.inf]
+    both = forward_validation(X, np.hstack([T1, T2]), lams, per_fold=True, channels=np.r_[np.arange(n), np.arange(n)])
+    np.testing.assert_allclose(both[:, :, :n], forward_validation(X, T1, lams, per_fold=True), rtol=1e-12)
+    np.testing.assert_allclose(both[:, :, n:], forward_validation(X, T2, lams, per_fold=True), rtol=1e-12)
+    # a set validated without λ = 0 is the slice without it
+    np.testing.assert_allclose(both[:, 1:, n:], forward_validation(X, T2, lams[1:], per_fold=True), rtol=1e-12)
+    with pytest.raises(EstimationError, match="need `channels`"):
+        forward_validation(X, np.hstack([T1, T2]), lams)
+    with pytest.raises(EstimationError, match="channels must be"):
+        forward_validation(X, T1, lams, channels=np.arange(1, n + 1))
+
+
 def test_lasso_rows_satisfy_the_kkt_conditions():
     rng = np.random.default_rng(3)
     n = 8

@@ -123,7 +123,7 @@ class RidgeBasis:
 
     def __init__(self, X: np.ndarray):
         G = X.T @ X
-        s2, V = np.linalg.eigh(G)
+        s2, V = np.linalg.eigh(G)  # LAPACK syevd: as fast as the fastest SciPy driver (evd) at n = 16–128
         top = s2[-1] if s2.size else 0.0
         self.s2 = np.where(s2 > _NULL * top, s2, 0.0)
         self.V = V
@@ -164,15 +164,56 @@ class RidgeBasis:
             C[:, pos] = Dl * (Bp + (L * sb / den) * Vc)
         return C
 
-    def rotated_path(self, Bt: np.ndarray, lams: np.ndarray) -> np.ndarray:
-        """:meth:`rotated_rows` of every channel (target ``j`` is channel ``j``) for every finite ``λ`` of ``lams``.
+    def rotated_path(self, Bt: np.ndarray, lams, channels=None) -> np.ndarray:
+        """:meth:`rotated_rows` of every target for every ``λ`` of ``lams`` in one call.
 
-        Returns ``(L, n, n)``: the columns of all the penalties in one call.
+        Parameters
+        ----------
+        Bt : ndarray, shape (n, m)
+            ``Vᵀ Xᵀ D`` from :meth:`rotate`.
+        lams : array_like, shape (L,)
+            Penalties (``0``: minimum-norm least squares; non-finite: zero columns, as :meth:`rotated_rows`).
+        channels : array_like of int, shape (m,), optional
+            Own channel of every target (default: target ``j`` is channel ``j``, ``m = n``).
+
+        Returns
+        -------
+        ndarray, shape (L, n, m)
+            ``C[l]`` is :meth:`rotated_rows` ``(Bt, channels, lams[l])``.
+
+        Notes
+        -----
+        With ``D_λ = diag(1/(s² + λ))`` and ``v_j = V[channels[j], :]``, the
+        Sherman–Morrison terms of all the penalties are two matrix products,
+        ``(S b_j)_c = Σ_m v_jm B_mj / (s_m² + λ)`` = ``((V_c ∘ B)ᵀ D)_jλ`` and
+        ``1 − λ S_cc = ((V_c ∘ V_c)ᵀ (s² ∘ D))_jλ``, instead of :meth:`rotated_rows`
+        on ``L`` tiled copies of ``Bt``.
         """
-        lams = np.asarray(lams, float)
+        lams = np.asarray(lams, float).ravel()
         n, m = Bt.shape
-        C = self.rotated_rows(np.tile(Bt, (1, lams.size)), np.tile(np.arange(m), lams.size), np.repeat(lams, m))
-        return C.reshape(n, lams.size, m).transpose(1, 0, 2)
+        ch = np.arange(m) if channels is None else np.asarray(channels)
+        C = np.empty((lams.size, n, m))
+        fin = np.isfinite(lams)
+        pos = np.flatnonzero(fin & (lams > 0))
+        if pos.size:
+            lp = lams[pos]
+            s2 = self.s2[:, None]
+            Dl = 1.0 / (s2 + lp)  # (n, L'): diag(S) in the eigenbasis, one column per λ
+            Vc = self.V[ch].T  # (n, m): column j is V[channel_j, :]
+            sb = (Vc * Bt).T @ Dl  # (m, L'): (S b_j)_{channel j}
+            den = (Vc * Vc).T @ (s2 * Dl)  # (m, L'): 1 − λ S_ii, without cancellation
+            t = (lp * sb / den).T  # (L', m): the Sherman–Morrison weights λ t_j
+            for k, li in enumerate(pos):  # C_λ = D_λ (Bt + Vc diag(λ t)), in place, slice by slice
+                c = C[li]
+                np.multiply(t[k], Vc, out=c)
+                c += Bt
+                c *= Dl[:, k, None]
+        zero = np.flatnonzero(lams == 0)
+        if zero.size:
+            inv = np.divide(1.0, self.s2, out=np.zeros_like(self.s2), where=self.s2 > 0)
+            C[zero] = inv[:, None] * Bt
+        C[~fin] = 0.0
+        return C
 
     def _uncoupled_part(self, Bt, channels, lam) -> np.ndarray:
         ch = np.asarray(channels)
@@ -202,20 +243,23 @@ def validation_folds(X: np.ndarray, cuts=FOLD_CUTS) -> list:
 
 
 def forward_validation(X: np.ndarray, targets: np.ndarray, lams, cuts=FOLD_CUTS, folds=None,
-                       per_fold: bool = False) -> np.ndarray:
+                       per_fold: bool = False, channels=None) -> np.ndarray:
     """Forward-validation sums of squared one-step errors of the ridge rows, per ``λ`` and target.
 
     Fold ``f`` fits the rows ``[0, c_f N)`` and predicts the rows
     ``[c_f N, c_{f+1} N)`` of the window; the targets' values there come from
     the recorded past (the regression rows are one-step predictions), so no
-    sample predicted is used to fit.  Target ``j`` is channel ``j``'s
-    (``targets`` (N, n)).
+    sample predicted is used to fit.  Target ``j`` is channel ``channels[j]``'s
+    (default: channel ``j``'s), whose own coefficient is not penalised.
 
     Parameters
     ----------
     X : ndarray, shape (N, n)
         Regressors.
-    targets : ndarray, shape (N, n)
+    targets : ndarray, shape (N, m)
+        ``m = n`` without ``channels``; several target sets on the same
+        regressors and folds may be stacked side by side (e.g. ``(N, 2n)``
+        with ``channels = np.r_[np.arange(n), np.arange(n)]``).
     lams : array_like, shape (L,)
         Absolute penalties (``0``: least squares, ``inf``: uncoupled), increasing.
     cuts : sequence of float
@@ -223,12 +267,21 @@ def forward_validation(X: np.ndarray, targets: np.ndarray, lams, cuts=FOLD_CUTS,
     folds : list, optional
         :func:`validation_folds` of ``X`` (made from ``cuts`` if omitted).
     per_fold : bool
-        Return every fold's sums, ``(F, L, n)``.
+        Return every fold's sums, ``(F, L, m)``.
+    channels : array_like of int, shape (m,), optional
+        Own channel of every target column (default ``arange(n)``).
 
     Returns
     -------
-    ndarray, shape (L, n)
-        Summed over the folds (``(F, L, n)`` with ``per_fold``).
+    ndarray, shape (L, m)
+        Summed over the folds (``(F, L, m)`` with ``per_fold``).
+
+    Notes
+    -----
+    Per fold, the rotated rows of every finite ``λ`` come from one call of
+    :meth:`RidgeBasis.rotated_path` (matrix products over the penalties, no
+    tiled copies) and their predictions from one batched product with
+    ``X[a:b] V``; the uncoupled model needs only ``(XᵀD)_{c_j j}/‖x_c‖²``.
 
     Examples
     --------
@@ -238,29 +291,41 @@ def forward_validation(X: np.ndarray, targets: np.ndarray, lams, cuts=FOLD_CUTS,
     >>> bool(np.all(sse[-1] <= sse[0] * 1.02))  # the truth is uncoupled: the penalty cannot hurt much
     True
     """
-    n = X.shape[1]
-    lams = np.asarray(lams, float)
+    N, n = X.shape
+    targets = np.asarray(targets, float)
+    if targets.ndim != 2 or targets.shape[0] != N:
+        raise EstimationError(f"forward validation: targets must have shape ({N}, m), got {targets.shape}")
+    m = targets.shape[1]
+    if channels is None:
+        if m != n:
+            raise EstimationError(f"forward validation: {m} target columns for {n} channels need `channels`")
+        ch = np.arange(n)
+    else:
+        ch = np.asarray(channels)
+        ch = ch.astype(int) if ch.size == 0 else ch
+        if ch.shape != (m,) or not np.issubdtype(ch.dtype, np.integer) or (m and (ch.min() < 0 or ch.max() >= n)):
+            raise EstimationError(f"forward validation: channels must be {m} integers in [0, {n}), got {channels!r}")
+    lams = np.asarray(lams, float).ravel()
     fin = np.flatnonzero(np.isfinite(lams))
-    ch = np.arange(n)
-    out = []
-    XtT, done = np.zeros((n, targets.shape[1])), 0  # Xᵀ targets over the growing prefix, block by block
-    for a, b, basis, XvV in (validation_folds(X, cuts) if folds is None else folds):
-        sse = np.zeros((lams.size, n))
+    inf = np.flatnonzero(~np.isfinite(lams))
+    folds = validation_folds(X, cuts) if folds is None else folds
+    if not folds:
+        raise EstimationError(f"forward validation: {N} rows leave no fold with the {n + 1} fitting rows "
+                              f"that {n} channels need (use a longer window)")
+    out = np.zeros((len(folds), lams.size, m))
+    cols = np.arange(m)
+    XtT, done = np.zeros((n, m)), 0  # Xᵀ targets over the growing prefix, block by block
+    for f, (a, b, basis, XvV) in enumerate(folds):
         XtT += X[done:a].T @ targets[done:a]
         done = a
-        Bt = basis.rotate(XtT)
         Dv = targets[a:b]
         if fin.size:
-            E = Dv[None] - XvV @ basis.rotated_path(Bt, lams[fin])
-            sse[fin] = np.einsum("lkj,lkj->lj", E, E)
-        if fin.size < lams.size:
-            E = Dv - X[a:b] * basis._uncoupled_part(Bt, ch, np.inf)[ch, ch]
-            sse[~np.isfinite(lams)] = np.einsum("kj,kj->j", E, E)
-        out.append(sse)
-    if not out:
-        raise EstimationError(f"forward validation: {X.shape[0]} rows leave no fold with the {n + 1} fitting rows "
-                              f"that {n} channels need (use a longer window)")
-    out = np.stack(out)
+            E = np.matmul(XvV, basis.rotated_path(basis.rotate(XtT), lams[fin], ch))  # (L', b − a, m)
+            E -= Dv  # the error's sign does not matter
+            out[f, fin] = np.einsum("lkj,lkj->lj", E, E)
+        if inf.size:  # the own channel only: x_c · d_j / ‖x_c‖², x_c · d_j = (XᵀD)[c, j]
+            E = Dv - X[a:b][:, ch] * (XtT[ch, cols] / basis.xx[ch])
+            out[f, inf] = np.einsum("kj,kj->j", E, E)
     return out if per_fold else out.sum(axis=0)
 
 

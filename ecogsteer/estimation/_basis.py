@@ -201,7 +201,7 @@ class _Design:
             self.Ur = np.ascontiguousarray(U[:, :r].T)  # (r, K-1)
             self._C = Vt[:r] / s[:r, None]  # X⁺ = Vᵣ Sᵣ⁻¹ Uᵣᵀ
         self.X = X
-        self._ridge = self._tsvd = self._folds = None
+        self._ridge = self._tsvd = self._folds = self._xx = None
 
     @property
     def Xf(self) -> np.ndarray:
@@ -277,6 +277,15 @@ class _Design:
             # the window's fold on the same rows: the same matrix, the same factorisation (bit-identical)
             self._ridge = same[0] if same and np.array_equal(p.X[:N], self.X) else RidgeBasis(self.X)
         return self._ridge
+
+    @property
+    def xx(self) -> np.ndarray:
+        """``‖x_j‖²`` of the regressors: the diagonal of ``XᵀX`` as the ridge basis forms it (without its eigh)."""
+        if self._ridge is not None:
+            return self._ridge.xx
+        if self._xx is None:
+            self._xx = np.diag(self.X.T @ self.X).copy()
+        return self._xx
 
     @property
     def folds(self) -> list:

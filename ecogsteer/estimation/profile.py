@@ -115,7 +115,7 @@ class _Reduced:
             P = self.P[inf]
             T = self.design.Ur @ self.design.X[:, inf]  # (r, m): T e_i
             g = np.einsum("iqr,ri->iq", P, T)
-            M2[inf] += P @ P.transpose(0, 2, 1) - g[:, :, None] * g[:, None, :] / self.design.ridge_basis.xx[inf, None, None]
+            M2[inf] += P @ P.transpose(0, 2, 1) - g[:, :, None] * g[:, None, :] / self.design.xx[inf, None, None]
         idx = np.flatnonzero(np.isfinite(lam) & (lam > 0))
         if idx.size:
             Wt, s, Vt = self.design.regressor_svd

@@ -543,11 +543,13 @@ def _penalty(design, red, x, estimator, coupling, alpha_max, diff_from=None):
     return _validated_ridge(design, D0[:, : design.K - 1], lams), alpha0, D0
 
 
-def _couple(design, red, x, estimator, coupling, alpha_max, ci, level, lam, diff_from=None) -> _Coupled:
+def _couple(design, red, x, estimator, coupling, alpha_max, ci, level, lam, diff_from=None, wavelet=None) -> _Coupled:
     """Orders and coupling of one window at the ridge penalty ``lam`` (profile: α profiled under it).
 
     ``diff_from``: the window of which this is the training part; the result's
-    ``D`` then covers its rows (see :func:`_profile`).
+    ``D`` then covers its rows (see :func:`_profile`).  ``wavelet``: the
+    wavelet orders and their differences ``(alpha, D)`` if already made (they
+    do not depend on the coupling).
     """
     if estimator == "profile":
         redp = red if lam == 0 else red.penalised(lam)
@@ -555,8 +557,10 @@ def _couple(design, red, x, estimator, coupling, alpha_max, ci, level, lam, diff
         alpha, ci_arr, at_bound = np.array(prof.alpha), prof.ci, np.array(prof.at_bound)
     else:
         prof = None
-        alpha, ci_arr, at_bound = haar_alpha(x), None, np.zeros(x.shape[1], bool)
-        D_all = (design if diff_from is None else diff_from).diff(alpha)
+        alpha, D_all = wavelet if wavelet is not None else (haar_alpha(x), None)
+        ci_arr, at_bound = None, np.zeros(x.shape[1], bool)
+        if D_all is None:
+            D_all = (design if diff_from is None else diff_from).diff(alpha)
     D = D_all[:, : design.K - 1]  # (n, K-1)
     A = design.coupling(D, lam)
     lasso_lam = None
@@ -745,7 +749,7 @@ def fit_window(x, *, estimator: str = "profile", memory=None, history=None,
             f"holdout={holdout} leaves {K_tr} training and {K - K_tr} test samples for {n} "
             f"channels; at least {n + 2} training samples are needed (use holdout=0 or a longer window)")
     train = _Design(x[:K_tr], history, mem) if holdout > 0 else None
-    design = _Design(x, history, mem, extends=train)
+    design = _Design(x, history, mem, extends=train if estimator == "profile" else None)  # (the profile's Grams)
     red = red_tr = None
     if estimator == "profile":
         red, red_tr = _reduced(design, amax, train)
@@ -825,8 +829,9 @@ def _holdout_errors(x, estimator, coupling, amax, level, design, train, red_tr) 
     """
     K_tr = train.K
     try:
-        lam_tr, _, D_unc = _penalty(train, red_tr, x[:K_tr], estimator, coupling, amax, diff_from=design)
-        cp = _couple(train, red_tr, x[:K_tr], estimator, coupling, amax, False, level, lam_tr, diff_from=design)
+        lam_tr, alpha_unc, D_unc = _penalty(train, red_tr, x[:K_tr], estimator, coupling, amax, diff_from=design)
+        cp = _couple(train, red_tr, x[:K_tr], estimator, coupling, amax, False, level, lam_tr, diff_from=design,
+                     wavelet=(alpha_unc, D_unc) if estimator == "wavelet" else None)
     except EstimationError as exc:
         raise EstimationError(f"in the training part of the holdout split: {exc}", exc.channels) from None
     Xp = x[K_tr - 1 : -1]  # x[k−1]

@@ -120,7 +120,8 @@ def fit_chunk(recording, job: WindowJob, i0: int, i1: int) -> dict:
     from ..errors import EstimationError
     from ..estimation.window import fit_window
     from ..io.recording import RecordingError
-    from ..core.model import stability_long_memory, stability_reed
+    from ..core._radius import reed_radius
+    from ..core.model import stability_long_memory
     from ..io.windows import iter_plan
 
     rows, mode_index, mode_A = [], [], []
@@ -154,7 +155,7 @@ def fit_chunk(recording, job: WindowJob, i0: int, i1: int) -> dict:
             two = bool(two_modes(modes))
             lm = (stability_long_memory(fit.alpha, fit.A, locate=False).measure
                   if not two and n <= MAX_CHANNELS_PER_WINDOW_STABILITY and np.all(fit.alpha >= 0) else np.nan)
-            reed = np.nan if two else stability_reed(fit.alpha, fit.A).measure
+            reed = np.nan if two else reed_radius(fit.alpha, fit.A)  # (certified, else eigvals)
             rows.append({
                 "t_start": w.t_start, "t_stop": w.t_stop, "alpha": fit.alpha, "A": fit.A,
                 "alpha_ci": fit.alpha_ci if fit.alpha_ci is not None else np.full((n, 2), np.nan),

@@ -508,10 +508,11 @@ _VERDICTS_PER_PROCESS = 16
 
 
 def _reed_radii(alpha: np.ndarray, A: np.ndarray) -> np.ndarray:
-    """``stability_reed(alpha[w], A[w]).measure`` for every window ``w`` of a stack (a worker's share)."""
-    from ..core.model import stability_reed
+    """``stability_reed(alpha[w], A[w]).measure`` for every window ``w`` of a stack (a worker's share), by
+    :func:`~ecogsteer.core._radius.reed_radius` (certified, else the eigenvalues)."""
+    from ..core._radius import reed_radius
 
-    return np.array([stability_reed(a, A_w).measure for a, A_w in zip(alpha, A)], dtype=float)
+    return np.array([reed_radius(a, A_w) for a, A_w in zip(alpha, A)], dtype=float)
 
 
 def as_estimation_result(est: dict, recording: Recording, job, settings: dict,

@@ -104,8 +104,10 @@ def test_streaming_reads_one_window_at_a_time(tmp_path, monkeypatch):
     ws = []
     for w in it:
         ws.append(w)
-        # exactly one read per window, covering only the window and its history
-        assert calls[-1] == (max(0, w.start - 100), w.stop) and len(calls) == len(ws)
+        # exactly one read per window, covering only the window and its history, and of those only the
+        # samples the window before did not read (its overlap is reused)
+        lo = max(0, w.start - 100) if len(ws) == 1 else ws[-2].stop
+        assert calls[-1] == (lo, w.stop) and len(calls) == len(ws)
     assert len(ws) == 29 and rec.raw.preload is False
     np.testing.assert_allclose(ws[5].data, x[1000:1400] - x[1000:1400].mean(axis=0), atol=1e-18)
 

@@ -465,14 +465,26 @@ def iter_plan(src, plan: WindowPlan, i0: int = 0, i1: int | None = None) -> Iter
     return _generate(src, plan, int(i0), i1)
 
 
-def _generate(src, plan: WindowPlan, i0: int, i1: int) -> Iterator[Window]:
+def _generate(src, plan: WindowPlan, i0: int, i1: int, reuse: bool = True) -> Iterator[Window]:
+    """The windows ``i0 … i1−1``: each segment read, checked, preprocessed and cut.
+
+    ``reuse``: the samples a segment shares with the one before (the
+    history of a window is the previous window) are taken from that read,
+    and only the new ones are read (the same values: reading is sample by
+    sample); ``False`` reads every segment whole (the reference path).
+    """
     up, down = plan.ratio
     fs = src.sfreq
     prep = plan.preprocessing
+    prev = None  # (seg_lo, seg_hi, samples) of the last segment
     for i in range(i0, i1):
         a, b = int(plan.starts[i]), int(plan.stops[i])
         seg_lo, seg_hi, h = plan.segment(i)
-        x = src.get_data(seg_lo, seg_hi)
+        if reuse and prev is not None and prev[0] <= seg_lo < prev[1] < seg_hi:
+            x = np.concatenate([prev[2][seg_lo - prev[0]:], src.get_data(prev[1], seg_hi)])
+        else:
+            x = src.get_data(seg_lo, seg_hi)
+        prev = (seg_lo, seg_hi, x)
         if not np.all(np.isfinite(x)):  # inside the scanned stretch: only if the file changed since the plan
             bad = [src.channels[j] for j in np.flatnonzero(~np.isfinite(x).all(axis=0))]
             raise RecordingError(f"{src.name}: non-finite samples in channels {bad} of window {i} (samples "

@@ -1,8 +1,8 @@
 """Recording → per-window DTLFON estimates → files (``ecogsteer estimate``).
 
 :func:`estimate_recording` streams the windows of a recording
-(:func:`ecogsteer.io.windows.iter_windows`: one read per window, never the whole
-file), fits each with :func:`ecogsteer.estimation.window.fit_window` — chunk by
+(:func:`ecogsteer.io.windows.iter_windows`: one read per window, of the samples the
+window before did not read, never the whole file), fits each with :func:`ecogsteer.estimation.window.fit_window` — chunk by
 chunk through :mod:`ecogsteer.pipeline.batch`, serially or on Dask — and stacks the
 results in an :class:`EstimationResult`.  :func:`write_estimates` writes them
 atomically as ``estimates.npz``, ``windows.csv`` and ``estimation.json``
@@ -301,7 +301,8 @@ def estimate_recording(path_or_recording, *, window: float = 1.0, step: float | 
     """Fit a DTLFON to every window of a recording.
 
     The windows are planned once (:func:`ecogsteer.io.windows.plan_windows`),
-    streamed from the file (one read per window, never the whole file) and
+    streamed from the file (one read per window, of the samples the window
+    before did not read; never the whole file) and
     fitted chunk by chunk by :mod:`ecogsteer.pipeline.batch`, serially or on Dask
     distributed, optionally with an on-disk cache of finished chunks.  Then
     the ambiguous channel-windows are resolved by continuity
@@ -472,7 +473,8 @@ def _resolve_on_disk(est: dict, choice: np.ndarray, alpha: np.ndarray, verdicts,
 
     Calls ``verdicts(windows, their resolved A stacked)`` for the windows
     ``need`` (sorted; those with a second mode), block by block.  The
-    original ``A`` file is removed; returns the two results as read-only
+    original ``A`` file is removed (kept, and returned, when no row takes
+    another mode: nothing to copy); returns the two results as read-only
     memory maps.
     """
     from .batch import new_npy
@@ -480,25 +482,37 @@ def _resolve_on_disk(est: dict, choice: np.ndarray, alpha: np.ndarray, verdicts,
     A_in = est["A"]
     W, n = choice.shape
     folder = Path(A_in.filename).parent
-    files = {name: (folder / f"{name}.npy", new_npy(folder / f"{name}.npy", (W, n, n), np.dtype(float)))
-             for name in ("A_resolved", "A_plus_diag_alpha")}
-    block = max(1, _DISK_BLOCK // max(1, n * n * 8))
     w_all, i_all, r_all = _mode_rows(est, choice)  # sorted by window
-    with open(files["A_resolved"][0], "r+b") as f_a, open(files["A_plus_diag_alpha"][0], "r+b") as f_p:
-        f_a.seek(files["A_resolved"][1])
-        f_p.seek(files["A_plus_diag_alpha"][1])
-        for w0 in range(0, W, block):
-            w1 = min(W, w0 + block)
-            A_b = _npy_rows(A_in, w0, w1)
-            lo, hi = np.searchsorted(w_all, [w0, w1])
-            if hi > lo:
-                A_b[w_all[lo:hi] - w0, i_all[lo:hi]] = est["mode_A"][r_all[lo:hi]]
-            lo, hi = np.searchsorted(need, [w0, w1])
-            if hi > lo:
-                verdicts(need[lo:hi], A_b[need[lo:hi] - w0])
-            f_a.write(A_b.tobytes())
-            A_b[:, np.arange(n), np.arange(n)] += alpha[w0:w1]
-            f_p.write(A_b.tobytes())
+    # no row at another mode (e.g. the wavelet estimator): A is already resolved, its file is kept
+    keep = w_all.size == 0 and A_in.dtype == np.dtype(float)
+    names = ("A_plus_diag_alpha",) if keep else ("A_resolved", "A_plus_diag_alpha")
+    files = {name: (folder / f"{name}.npy", new_npy(folder / f"{name}.npy", (W, n, n), np.dtype(float)))
+             for name in names}
+    block = max(1, _DISK_BLOCK // max(1, n * n * 8))
+    with open(files["A_plus_diag_alpha"][0], "r+b") as f_p:
+        f_a = None if keep else open(files["A_resolved"][0], "r+b")
+        try:
+            if f_a is not None:
+                f_a.seek(files["A_resolved"][1])
+            f_p.seek(files["A_plus_diag_alpha"][1])
+            for w0 in range(0, W, block):
+                w1 = min(W, w0 + block)
+                A_b = _npy_rows(A_in, w0, w1)
+                lo, hi = np.searchsorted(w_all, [w0, w1])
+                if hi > lo:
+                    A_b[w_all[lo:hi] - w0, i_all[lo:hi]] = est["mode_A"][r_all[lo:hi]]
+                lo, hi = np.searchsorted(need, [w0, w1])
+                if hi > lo:
+                    verdicts(need[lo:hi], A_b[need[lo:hi] - w0])
+                if f_a is not None:
+                    f_a.write(A_b.tobytes())
+                A_b[:, np.arange(n), np.arange(n)] += alpha[w0:w1]
+                f_p.write(A_b.tobytes())
+        finally:
+            if f_a is not None:
+                f_a.close()
+    if keep:
+        return np.load(A_in.filename, mmap_mode="r"), np.load(files["A_plus_diag_alpha"][0], mmap_mode="r")
     Path(A_in.filename).unlink(missing_ok=True)  # the resolved copy replaces it (the map stays valid)
     return tuple(np.load(files[k][0], mmap_mode="r") for k in ("A_resolved", "A_plus_diag_alpha"))
 

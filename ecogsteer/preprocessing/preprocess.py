@@ -285,11 +285,16 @@ class ChannelStats:
     def from_array(cls, x) -> "ChannelStats":
         """Statistics of one chunk ``x`` of shape (samples, channels)."""
         a = as_samples_channels(x, finite=False)
+        mean = a.mean(axis=0)
+        if np.all(np.isfinite(mean)):  # the usual case (a finite sum has no NaN or inf term): no masks
+            n, c = a.shape
+            d = a - mean
+            return cls(np.full(c, n), mean, np.einsum("ij,ij->j", d, d), a.min(axis=0), a.max(axis=0),
+                       np.zeros(c, int), *cls._steps_finite(a))
         ok = np.isfinite(a)
         steps = cls._steps(a, ok)
-        if ok.all():  # the usual case: plain column reductions, no masked copies
+        if ok.all():  # (a sum that overflowed)
             n, c = a.shape
-            mean = a.mean(axis=0)
             d = a - mean
             return cls(np.full(c, n), mean, np.einsum("ij,ij->j", d, d), a.min(axis=0), a.max(axis=0),
                        np.zeros(c, int), *steps)
@@ -301,6 +306,17 @@ class ChannelStats:
         minimum = np.where(ok, a, np.inf).min(axis=0)
         maximum = np.where(ok, a, -np.inf).max(axis=0)
         return cls(count, mean, m2, minimum, maximum, a.shape[0] - count, *steps)
+
+    @staticmethod
+    def _steps_finite(a):
+        """:meth:`_steps` of a chunk without non-finite samples, in three passes instead of ten."""
+        d = np.diff(a, axis=0)
+        np.abs(d, out=d)
+        zero = d == 0
+        n_equal = np.count_nonzero(zero, axis=0)
+        d[zero] = np.inf
+        return (np.full(a.shape[1], a.shape[0] - 1), n_equal,
+                d.min(axis=0) if d.shape[0] else np.full(a.shape[1], np.inf))
 
     @staticmethod
     def _steps(a, ok):

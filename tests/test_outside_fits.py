@@ -2,7 +2,8 @@
 
 * the windows read with the overlap of the segment before reused vs every segment read whole;
 * the bad-channel scan's statistics of a finite chunk (three passes) vs the masked route;
-* the resolution on disk when no row takes another mode (the file of ``A`` kept) vs in memory.
+* the resolution on disk when no row takes another mode (the file of ``A`` kept) vs in memory;
+* the bad-channel scan reading its next chunk in a thread vs one chunk after the other.
 """
 
 import mne
@@ -100,3 +101,29 @@ def test_resolution_on_disk_without_other_modes_keeps_the_file_of_A(tmp_path):
     np.testing.assert_array_equal(got_plus, ref + alpha[:, :, None] * np.eye(n))
     assert str(got_A.filename).endswith("A.npy") and not got_A.flags.writeable
     assert not (tmp_path / "A_resolved.npy").exists()
+
+
+def test_scan_reading_ahead_equals_the_scan_chunk_after_chunk(tmp_path, monkeypatch):
+    from ecogsteer.io.recording import Recording
+
+    rng = np.random.default_rng(9)
+    x = rng.standard_normal((5000, 6)) * 1e-5
+    x[:, 2] = 0.0  # flat
+    x[:, 4] *= 400  # extreme
+    raw = mne.io.RawArray(x.T, mne.create_info([f"G{i}" for i in range(6)], 250.0, "ecog"), verbose="error")
+    path = tmp_path / "scan_raw.fif"
+    raw.save(path, fmt="double", verbose="error")
+    rec = read_recording(path)
+    calls = []
+    original = Recording.get_data
+
+    def spy(self, start=0, stop=None):
+        calls.append((start, stop))
+        return original(self, start, stop)
+
+    monkeypatch.setattr(Recording, "get_data", spy)
+    ref = rec.find_bad_channels(100, 4900, chunk_seconds=3.0, read_ahead=False)
+    ref_calls, calls[:] = list(calls), []
+    got = rec.find_bad_channels(100, 4900, chunk_seconds=3.0)
+    assert got == ref and "G2" in got
+    assert calls == ref_calls == [(a, min(a + 750, 4900)) for a in range(100, 4900, 750)]

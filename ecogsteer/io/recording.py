@@ -81,6 +81,22 @@ _NK_PREFIX = re.compile(r"^POL\s+")
 _DEFAULT_SCALE = {"mat": 1e-6, "mat-v7.3": 1e-6, "rda": 1e-9}
 #: Samples per chunk when a whole recording is scanned for bad channels.
 _SCAN_CHUNK_SECONDS = 60.0
+
+
+def _read_ahead(read, ranges):
+    """``read(a, b)`` for each ``(a, b)`` of ``ranges``, in order; the next one is read in a thread
+    while the caller uses the current one (at most two chunks in memory)."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(1, thread_name_prefix="ecogsteer-scan") as ex:
+        pending = None
+        for a, b in ranges:
+            nxt = ex.submit(read, a, b)
+            if pending is not None:
+                yield pending.result()
+            pending = nxt
+        if pending is not None:
+            yield pending.result()
 #: MNE channel types that :meth:`Recording.from_raw` uses by default (intracranial and scalp EEG).
 DATA_CHANNEL_TYPES = ("ecog", "seeg", "eeg")
 _FIFF_UNIT_V = 107  # mne.io.constants.FIFF.FIFF_UNIT_V
@@ -353,17 +369,23 @@ class Recording:
 
     def find_bad_channels(
         self, start: int | None = 0, stop: int | None = None, *, chunk_seconds: float = _SCAN_CHUNK_SECONDS,
-        **thresholds,
+        read_ahead: bool = True, **thresholds,
     ) -> dict[str, str]:
         """Flat, non-finite, implausible and extreme channels among :attr:`channels`, over samples ``start … stop-1``.
 
-        The data are read chunk by chunk (``chunk_seconds`` each), never whole;
+        The data are read chunk by chunk (``chunk_seconds`` each), never whole
+        (``read_ahead``: the next chunk in a thread while the statistics of
+        this one are computed; ``False``: one after the other, the reference);
         ``thresholds`` and the rules are those of
         :func:`ecogsteer.preprocessing.preprocess.classify_channels`.
         """
         start, stop = self._check_slice(start, stop)
         step = max(int(round(chunk_seconds * self.sfreq)), 1)
-        chunks = (self.get_data(a, min(a + step, stop)) for a in range(start, stop, step))
+        ranges = [(a, min(a + step, stop)) for a in range(start, stop, step)]
+        if read_ahead:  # the next chunk is read while this one's statistics are computed (2 in memory)
+            chunks = _read_ahead(self.get_data, ranges)
+        else:
+            chunks = (self.get_data(a, b) for a, b in ranges)
         return detect_bad_channels_chunked(chunks, self.channels, **thresholds)
 
     def excluded_channels(self) -> dict[str, str]:

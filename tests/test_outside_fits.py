@@ -3,7 +3,8 @@
 * the windows read with the overlap of the segment before reused vs every segment read whole;
 * the bad-channel scan's statistics of a finite chunk (three passes) vs the masked route;
 * the resolution on disk when no row takes another mode (the file of ``A`` kept) vs in memory;
-* the bad-channel scan reading its next chunk in a thread vs one chunk after the other.
+* the bad-channel scan reading its next chunk in a thread vs one chunk after the other;
+* `estimates.npz` written in a thread beside the text files vs one file after the other.
 """
 
 import mne
@@ -127,3 +128,20 @@ def test_scan_reading_ahead_equals_the_scan_chunk_after_chunk(tmp_path, monkeypa
     got = rec.find_bad_channels(100, 4900, chunk_seconds=3.0)
     assert got == ref and "G2" in got
     assert calls == ref_calls == [(a, min(a + 750, 4900)) for a in range(100, 4900, 750)]
+
+
+@pytest.mark.parametrize("spill", [False, True])
+def test_estimates_written_concurrently_equal_the_files_written_one_after_the_other(fif, tmp_path, spill):
+    from ecogsteer.pipeline.estimate import estimate_recording, write_estimates
+
+    result = estimate_recording(fif, window=1.0, estimator="wavelet", progress=False,
+                                spill_dir=tmp_path / "spill" if spill else None)
+    fast = write_estimates(tmp_path / "fast", result)
+    ref = write_estimates(tmp_path / "ref", result, concurrent=False)
+    assert fast.keys() == ref.keys()
+    for key in ("windows", "channels", "json"):
+        assert fast[key].read_bytes() == ref[key].read_bytes(), key
+    with np.load(fast["estimates"]) as zf, np.load(ref["estimates"]) as zr:  # (the archive has dates)
+        assert zf.files == zr.files
+        for key in zr.files:
+            assert zf[key].dtype == zr[key].dtype and np.array_equal(zf[key], zr[key], equal_nan=zr[key].dtype.kind == "f"), key

@@ -505,9 +505,9 @@ def _resolve_on_disk(est: dict, choice: np.ndarray, alpha: np.ndarray, verdicts,
                 if hi > lo:
                     verdicts(need[lo:hi], A_b[need[lo:hi] - w0])
                 if f_a is not None:
-                    f_a.write(A_b.tobytes())
+                    f_a.write(memoryview(A_b).cast("B"))  # (C-contiguous: its bytes, without a copy)
                 A_b[:, np.arange(n), np.arange(n)] += alpha[w0:w1]
-                f_p.write(A_b.tobytes())
+                f_p.write(memoryview(A_b).cast("B"))
         finally:
             if f_a is not None:
                 f_a.close()
@@ -884,7 +884,7 @@ def quality_summary(result: EstimationResult) -> dict:
     return out
 
 
-def write_estimates(out_dir, result: EstimationResult) -> dict:
+def write_estimates(out_dir, result: EstimationResult, concurrent: bool = True) -> dict:
     """Write ``estimates.npz``, ``windows.csv``, ``channels.csv`` and ``estimation.json`` into ``out_dir`` (atomically).
 
     ``estimates.npz`` holds ``alpha (W, n)``, ``A (W, n, n)``, ``t_start``,
@@ -905,6 +905,9 @@ def write_estimates(out_dir, result: EstimationResult) -> dict:
     ``estimation.json`` the bad and kept channels (name → reason), the
     onset-zone labels, the preprocessing steps, the seizure marks, the
     settings, a quality summary and the recording's safe summary (no identifiers).
+
+    ``concurrent``: ``estimates.npz`` is written in a thread while the text
+    files are made (the same files; ``False``: one after the other).
 
     Returns
     -------
@@ -944,12 +947,25 @@ def write_estimates(out_dir, result: EstimationResult) -> dict:
         if getattr(result, key) is not None:
             summary[f"{key}_median"] = float(np.nanmedian(getattr(result, key)))
     summary["skill"] = skill_summary(result)
-    return {
-        "estimates": atomic_savez(out / "estimates.npz", **arrays),
-        "windows": atomic_write_text(out / "windows.csv", _csv_parts(result)),
-        "channels": atomic_write_text(out / "channels.csv", _channels_csv(result)),
-        "json": atomic_write_json(out / "estimation.json", summary),
-    }
+    if not concurrent:  # one file after the other (the reference)
+        return {
+            "estimates": atomic_savez(out / "estimates.npz", **arrays),
+            "windows": atomic_write_text(out / "windows.csv", _csv_parts(result)),
+            "channels": atomic_write_text(out / "channels.csv", _channels_csv(result)),
+            "json": atomic_write_json(out / "estimation.json", summary),
+        }
+    from concurrent.futures import ThreadPoolExecutor
+
+    # the archive (file copies and CRCs, which release the GIL) in a thread while the text is made here
+    with ThreadPoolExecutor(1, thread_name_prefix="ecogsteer-savez") as ex:
+        npz = ex.submit(atomic_savez, out / "estimates.npz", **arrays)
+        try:
+            files = {"windows": atomic_write_text(out / "windows.csv", _csv_parts(result)),
+                     "channels": atomic_write_text(out / "channels.csv", _channels_csv(result)),
+                     "json": atomic_write_json(out / "estimation.json", summary)}
+        finally:
+            estimates = npz.result()  # (its error first: it started first)
+    return {"estimates": estimates, **files}
 
 
 def _band_label(band) -> str:

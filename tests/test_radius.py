@@ -9,6 +9,8 @@ random, near-1, non-normal, defective, complex-dominant and tied matrices, and t
 import numpy as np
 import pytest
 
+from helpers_extended import needs_ld
+
 from ecogsteer.core import _radius
 from ecogsteer.core._radius import certified_radius, reed_radius, spectral_radius
 from ecogsteer.core.model import stability_reed
@@ -37,6 +39,7 @@ def permuted_triangular(rng, n, diag, scale=1.0):
     return T[np.ix_(p, p)]
 
 
+@needs_ld  # (the residuals of the certificate are in long double; without it every matrix falls back)
 @pytest.mark.parametrize("n", [2, 5, 24, 64, 128])
 def test_random_real_dominant_matrices_are_certified_and_agree(n):
     rng = np.random.default_rng(n)

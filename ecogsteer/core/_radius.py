@@ -25,15 +25,18 @@ eigenvalue from a few matrix products instead (about 0.1 ms each for
    On ``|z| >= r``, ``det(zI − M) = det(zI − X) f(z)`` with
    ``f(z) = 1 − λ*/z − c wᵀ (zI − X)⁻¹ e / z``, ``λ* = c wᵀv``, ``e = X v`` (the
    residual of the eigenpair, bounded rigorously).  If
-   ``η = |c| ‖w‖₁ R ‖e‖_∞ < |λ*| − r``, Rouché's theorem (in ``1/z``) gives
+   ``η₁ = |c| ‖w‖₁ R ‖e‖_∞ < |λ*| − r``, Rouché's theorem (in ``1/z``) gives
    ``f`` exactly one zero ``μ`` in ``|z| > r``, as ``1 − λ*/z`` has: ``M`` has one
    eigenvalue outside the disk of radius ``r`` — real, since ``M`` is — the
-   others lie inside, and ``|μ − λ*| <= η``.  So ``ρ(M) = |μ|`` is ``|λ*|`` within ``η``.
+   others lie inside, so ``ρ(M) = |μ|``.  With ``s = wᵀ X v`` and ``g = Xᵀ w``,
+   ``μ − λ* = c s / μ + c gᵀ (μI − X)⁻¹ e / μ``: ``λ** = λ* + c s / λ*`` is ``μ`` to
+   second order in the residuals, and the bound of the rest is the ``η`` returned
+   (in practice below an ulp of ``ρ``).
 
-The result is returned only when ``η <= RTOL · |λ*|`` (equal to ``eigvals``' to
-rounding); otherwise (a complex or nearly tied dominant pair, a defective
-or badly conditioned dominant eigenvalue, a slow decay of the rest, overflow)
-the plain ``np.max(np.abs(np.linalg.eigvals(M)))`` is returned.  ``method="eigvals"``
+The result is returned only when ``η <= RTOL · ρ`` (equal to ``eigvals``' to
+rounding; ``eigvals`` itself is only backward stable); otherwise (a complex or
+nearly tied dominant pair, a defective or badly conditioned dominant
+eigenvalue, a slow decay of the rest, overflow, no extended precision) the plain ``np.max(np.abs(np.linalg.eigvals(M)))`` is returned.  ``method="eigvals"``
 is that reference path.
 """
 
@@ -123,7 +126,7 @@ def _squares(Y, dY, lam_lo_rel, n, g, safe, L):
     d = (dY + _U * nY) * safe  # >= ‖Ŷ_0 − X/L‖
     a = [(nY + d) * safe]  # a_i >= ‖(X/L)^{2^i}‖
     best = None
-    for i in range(1, CERTIFY_SQUARINGS + 1):
+    for _ in range(CERTIFY_SQUARINGS):
         Y = Y @ Y
         d = (2 * nY * d + d * d + g * nY * nY) * safe  # ‖fl(ŶŶ) − ŶŶ‖ <= γ‖Ŷ‖², plus the carried error
         nY = _inf(Y) * safe
@@ -208,7 +211,8 @@ def certified_radius(M) -> tuple[float, float] | None:
     # one eigenvalue μ outside |z| = r (Rouché: |c wᵀ(zI − X)⁻¹ e / z| < |1 − λ*/z| there)
     if not abs(c) * float(absw.sum()) * R * E * safe < lam_lo - r:
         return None
-    # μ − λ* = c s / μ + c fᵀ(μI − X)⁻¹e / μ: first order, then λ** = λ* + c s / λ* to second order
+    # μ − λ* = c s / μ + c fᵀ(μI − X)⁻¹e / μ (f: the docstring's g): first order, then
+    # λ** = λ* + c s / λ* to second order
     tau = abs(c) * F * R * E * safe
     eta0 = (abs(c) * s_abs + tau) / r * safe
     lam2 = lam_l + cl * s / lam_l

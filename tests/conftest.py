@@ -41,3 +41,19 @@ def data_dir() -> Path:
         pytest.skip(f"real recordings unavailable: set {DATA_ENV} to a folder holding them (layout in "
                     f"docs/data.md), put them in ../shared/data beside the checkout, or run once with network "
                     f"access to download them into the cache [{exc}]")
+
+
+@pytest.fixture
+def read_calls(monkeypatch) -> list:
+    """The ``(start, stop)`` of every ``Recording.get_data`` call made while the test runs, in order."""
+    from ecogsteer.io.recording import Recording
+
+    calls = []
+    original = Recording.get_data
+
+    def spy(self, start=0, stop=None):
+        calls.append((start, stop))
+        return original(self, start, stop)
+
+    monkeypatch.setattr(Recording, "get_data", spy)
+    return calls

@@ -104,9 +104,7 @@ def test_resolution_on_disk_without_other_modes_keeps_the_file_of_A(tmp_path):
     assert not (tmp_path / "A_resolved.npy").exists()
 
 
-def test_scan_reading_ahead_equals_the_scan_chunk_after_chunk(tmp_path, monkeypatch):
-    from ecogsteer.io.recording import Recording
-
+def test_scan_reading_ahead_equals_the_scan_chunk_after_chunk(tmp_path, read_calls):
     rng = np.random.default_rng(9)
     x = rng.standard_normal((5000, 6)) * 1e-5
     x[:, 2] = 0.0  # flat
@@ -115,14 +113,7 @@ def test_scan_reading_ahead_equals_the_scan_chunk_after_chunk(tmp_path, monkeypa
     path = tmp_path / "scan_raw.fif"
     raw.save(path, fmt="double", verbose="error")
     rec = read_recording(path)
-    calls = []
-    original = Recording.get_data
-
-    def spy(self, start=0, stop=None):
-        calls.append((start, stop))
-        return original(self, start, stop)
-
-    monkeypatch.setattr(Recording, "get_data", spy)
+    calls = read_calls
     ref = rec.find_bad_channels(100, 4900, chunk_seconds=3.0, read_ahead=False)
     ref_calls, calls[:] = list(calls), []
     got = rec.find_bad_channels(100, 4900, chunk_seconds=3.0)

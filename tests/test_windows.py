@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import scipy.io
 
-from ecogsteer.io.recording import Recording, RecordingError, read_recording
+from ecogsteer.io.recording import RecordingError, read_recording
 from ecogsteer.preprocessing.preprocess import Preprocessing, bandpass, notch, resample
 from ecogsteer.io.windows import Window, iter_windows, window_bounds
 
@@ -84,19 +84,12 @@ def _fif(tmp_path, x, sfreq, names=None):
     return path
 
 
-def test_streaming_reads_one_window_at_a_time(tmp_path, monkeypatch):
+def test_streaming_reads_one_window_at_a_time(tmp_path, read_calls):
     rng = np.random.default_rng(2)
     x = rng.normal(size=(6000, 4)) * 1e-4
     rec = read_recording(_fif(tmp_path, x, 200.0))
     assert rec.raw.preload is False
-    calls = []
-    original = Recording.get_data
-
-    def spy(self, start=0, stop=None):
-        calls.append((start, stop))
-        return original(self, start, stop)
-
-    monkeypatch.setattr(Recording, "get_data", spy)
+    calls = read_calls
     it = iter_windows(rec, window=2.0, step=1.0, history=0.5, chunk_seconds=10.0)
     # the bad-channel scan: consecutive chunks of at most 10 s covering the file
     assert calls == [(a, min(a + 2000, 6000)) for a in range(0, 6000, 2000)]

@@ -136,7 +136,7 @@ def _extended_basis(part: "_Design", X: np.ndarray):
     N0, n = part.X.shape
     if not part._cholqr or part.rank != n or N0 >= X.shape[0] or not np.array_equal(X[:N0], part.X):
         return None
-    S = np.vstack([part.Ur @ part.X, X[N0:]])
+    S = np.vstack([part.T, X[N0:]])
     Q, R = sla.qr(S, mode="full", check_finite=False)
     Rn = R[:n]
     Ri, info = sla.lapack.dtrtri(Rn, lower=0)
@@ -201,7 +201,7 @@ class _Design:
             self.Ur = np.ascontiguousarray(U[:, :r].T)  # (r, K-1)
             self._C = Vt[:r] / s[:r, None]  # X⁺ = Vᵣ Sᵣ⁻¹ Uᵣᵀ
         self.X = X
-        self._ridge = self._tsvd = self._folds = self._xx = None
+        self._ridge = self._tsvd = self._folds = self._xx = self._T = None
 
     @property
     def Xf(self) -> np.ndarray:
@@ -297,10 +297,17 @@ class _Design:
         return self._folds
 
     @property
+    def T(self) -> np.ndarray:
+        """``T = Ur X`` (r, n): the regressors in the coordinates of :attr:`Ur` (``X = Urᵀ T``), made once."""
+        if self._T is None:
+            self._T = self.Ur @ self.X
+        return self._T
+
+    @property
     def regressor_svd(self):
-        """``(W, s, Vt)``: the SVD of ``T = Ur X`` (``X = Urᵀ T``), made once."""
+        """``(W, s, Vt)``: the SVD of :attr:`T` (``X = Urᵀ T``), made once."""
         if self._tsvd is None:
-            self._tsvd = np.linalg.svd(self.Ur @ self.X, full_matrices=False)
+            self._tsvd = np.linalg.svd(self.T, full_matrices=False)
         return self._tsvd
 
     @property

@@ -110,24 +110,37 @@ class _Reduced:
         if not np.any(lam):
             return _Reduced(self.design, None, self._nodes, self._cn, M=M, P=self.P, lam=lam)
         M2 = M.copy()
+        n = self.design.n
+
+        def rows(a, idx):  # a[idx] without a copy when idx is every channel
+            return a if idx.size == n else a[idx]
+
         inf = np.flatnonzero(~np.isfinite(lam))
         if inf.size:  # Y Yᵀ = P Pᵀ and g = Y (s ⊙ V_i) = P T e_i: no SVD needed
-            P = self.P[inf]
-            T = self.design.Ur @ self.design.X[:, inf]  # (r, m): T e_i
+            P = rows(self.P, inf)
+            T = self.design.Ur @ self.design.X[:, inf]  # (r, m): T e_i (not design.T: rounds alike only for C-ordered X)
             g = np.einsum("iqr,ri->iq", P, T)
-            M2[inf] += P @ P.transpose(0, 2, 1) - g[:, :, None] * g[:, None, :] / self.design.xx[inf, None, None]
+            add = P @ P.transpose(0, 2, 1) - g[:, :, None] * g[:, None, :] / self.design.xx[inf, None, None]
+            if inf.size == n:
+                M2 += add
+            else:
+                M2[inf] += add
         idx = np.flatnonzero(np.isfinite(lam) & (lam > 0))
         if idx.size:
             Wt, s, Vt = self.design.regressor_svd
             s2 = s * s
-            if self._Y is None:
-                self._Y = self.P @ Wt  # (n, q, r)
-            Y = self._Y[idx]
+            if self._Y is None:  # (n, q, r), one product
+                self._Y = (self.P.reshape(-1, Wt.shape[0]) @ Wt).reshape(self.P.shape[:2] + Wt.shape[1:])
+            Y = rows(self._Y, idx)
             Vi = Vt[:, idx].T  # (m, r): V[i, :]
             L = lam[idx][:, None]
             h = np.einsum("iqm,im->iq", Y, Vi * (s / (s2 + L)))
             wgt = lam[idx] / np.einsum("im,im->i", Vi * Vi, s2 / (s2 + L))
-            M2[idx] += (Y * (L / (s2 + L))[:, None, :]) @ Y.transpose(0, 2, 1) - wgt[:, None, None] * h[:, :, None] * h[:, None, :]
+            add = (Y * (L / (s2 + L))[:, None, :]) @ Y.transpose(0, 2, 1) - wgt[:, None, None] * h[:, :, None] * h[:, None, :]
+            if idx.size == n:
+                M2 += add
+            else:
+                M2[idx] += add
         return _Reduced(self.design, None, self._nodes, self._cn, M=M2, P=self.P, lam=lam)
 
     def exact_rss(self, D: np.ndarray) -> np.ndarray:

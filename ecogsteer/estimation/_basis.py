@@ -11,6 +11,8 @@ Arrays are time-first: ``x`` has shape ``(K, n)``.
 
 from __future__ import annotations
 
+import weakref
+
 import numpy as np
 from scipy import fft as sp_fft
 from scipy import linalg as sla
@@ -189,7 +191,7 @@ class _Design:
             self.rank = n
             self.Ur, self._C, Q = ext
             self.extends, self.extension = extends, Q  # Q (n + m, n + m) of _extended_basis
-            extends._prefix_of = self
+            extends._prefix_of = weakref.ref(self)  # (no reference cycle between the two designs)
         elif qr is not None:
             self.rank = n
             self.Ur, self._C = qr  # (n, K-1), R⁻ᵀ
@@ -271,7 +273,7 @@ class _Design:
         if self._ridge is None:
             from .coupling import RidgeBasis
 
-            p = self._prefix_of
+            p = None if self._prefix_of is None else self._prefix_of()
             N = self.X.shape[0]
             same = [f[2] for f in (p._folds or ()) if f[0] == N] if p is not None else []
             # the window's fold on the same rows: the same matrix, the same factorisation (bit-identical)

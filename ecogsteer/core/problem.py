@@ -31,8 +31,7 @@ from .fractional import as_orders
 from .model import DTLFON, MemoryLoop, as_matrix, as_memory, as_network
 from .._validate import as_sfreq
 from ..units import check_units
-from ..errors import ProblemError
-from ..errors import OutputError
+from ..errors import OutputError, ProblemError
 from ..safety import check_input_file, check_numbers, confine, listing, loads_json, loads_toml, read_config_text
 
 __all__ = ["DEFAULT_TOLERANCE", "ARRAY_KEYS", "INLINE_CHANNELS", "ProblemError", "QPConstraints", "SteeringProblem",

@@ -81,11 +81,15 @@ _NK_PREFIX = re.compile(r"^POL\s+")
 _DEFAULT_SCALE = {"mat": 1e-6, "mat-v7.3": 1e-6, "rda": 1e-9}
 #: Samples per chunk when a whole recording is scanned for bad channels.
 _SCAN_CHUNK_SECONDS = 60.0
+#: MNE channel types that :meth:`Recording.from_raw` uses by default (intracranial and scalp EEG).
+DATA_CHANNEL_TYPES = ("ecog", "seeg", "eeg")
+_FIFF_UNIT_V = 107  # mne.io.constants.FIFF.FIFF_UNIT_V
 
 
 def _read_ahead(read, ranges):
     """``read(a, b)`` for each ``(a, b)`` of ``ranges``, in order; the next one is read in a thread
-    while the caller uses the current one (at most two chunks in memory)."""
+    while the caller uses the current one (at most three chunks in memory: the one the caller
+    still holds, the one handed over and the one being read)."""
     from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(1, thread_name_prefix="ecogsteer-scan") as ex:
@@ -97,11 +101,6 @@ def _read_ahead(read, ranges):
             pending = nxt
         if pending is not None:
             yield pending.result()
-#: MNE channel types that :meth:`Recording.from_raw` uses by default (intracranial and scalp EEG).
-DATA_CHANNEL_TYPES = ("ecog", "seeg", "eeg")
-_FIFF_UNIT_V = 107  # mne.io.constants.FIFF.FIFF_UNIT_V
-
-
 
 
 # --------------------------------------------------------------------------- Recording
@@ -382,7 +381,7 @@ class Recording:
         start, stop = self._check_slice(start, stop)
         step = max(int(round(chunk_seconds * self.sfreq)), 1)
         ranges = [(a, min(a + step, stop)) for a in range(start, stop, step)]
-        if read_ahead:  # the next chunk is read while this one's statistics are computed (2 in memory)
+        if read_ahead:  # the next chunk is read while this one's statistics are computed
             chunks = _read_ahead(self.get_data, ranges)
         else:
             chunks = (self.get_data(a, b) for a, b in ranges)

@@ -220,6 +220,59 @@ def test_modes_block_diagonal_mixed_orders_are_the_blocks_modes():
         assert np.min(np.abs(ref - z)) < 1e-10
 
 
+def _diagonal_closed_form(alpha, a):
+    """Zeros of z (1 − 1/z)^α = a in closed form for α ∈ {0, 0.5, 1, 2} (principal power, off [0, 1])."""
+    if alpha == 0:
+        cand = np.array([a], complex)
+    elif alpha == 1:
+        cand = np.array([1 + a], complex)
+    elif alpha == 2:                       # (z − 1)² = a z
+        cand = np.roots([1, -(2 + a), 1]).astype(complex)
+    else:                                  # α = ½: z (z − 1) = a², then the principal square root decides
+        cand = np.roots([1, -1, -a * a]).astype(complex)
+        cand = cand[np.abs(cand * np.sqrt(1 - 1 / cand) - a) < 1e-12]
+    on_cut = (np.abs(cand.imag) < 1e-14) & (cand.real >= 0) & (cand.real <= 1)
+    return cand[~on_cut]
+
+
+def test_modes_diagonal_A_mixed_orders_closed_forms():
+    # the uncoupled model: diagonal A with one order per channel; det M(z) = Π_i (d_i(z) − a_ii)
+    alpha = np.array([0.0, 0.5, 1.0, 2.0, 0.5, 1.0, 2.0, 0.5])
+    a = np.array([-0.6, -0.4, 0.3, -5.0, 0.7, -1.5, -4.5, -0.9])   # no zero on the cut [0, 1]
+    md = modes_mod.fractional_modes(alpha, np.diag(a))
+    ref = np.concatenate([_diagonal_closed_form(al, ai) for al, ai in zip(alpha, a)])
+    assert md.method == "diagonal" and md.complete, md.message
+    assert md.zeros.size == ref.size == md.expected
+    assert np.max(np.abs(np.sort_complex(md.zeros) - np.sort_complex(ref))) < 1e-10
+    M = modes_mod.mode_matrix(alpha, np.diag(a), md.zeros)
+    assert np.max(np.abs(np.einsum("mij,jm->mi", M, md.right))) < 1e-10          # M v = 0
+    assert np.max(np.abs(np.einsum("im,mij->mj", md.left.conj(), M))) < 1e-10    # yᴴ M = 0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_modes_diagonal_A_complete_and_counted_as_the_stability_test(seed):
+    # 32 channels, orders in (0.1, 1.5): the continuation used to lose zero paths here
+    from ecogsteer.core.model import stability_long_memory
+
+    rng = np.random.default_rng(seed)
+    alpha = rng.uniform(0.1, 1.5, 32)
+    A = np.diag(rng.uniform(-0.9, 0.3, 32))
+    md = modes_mod.fractional_modes(alpha, A)
+    assert md.method == "diagonal" and md.complete, md.message
+    assert md.n_unstable == int(stability_long_memory(alpha, A).measure)
+    import mpmath as mp
+
+    for i in range(0, 32, 4):   # each channel's zeros are roots of its own equation, by mpmath at 40 digits
+        w = np.log(1 - 1 / md.zeros[np.abs(md.right[i]) == 1])    # in w = log(1 − 1/z): e^{αw} = a (1 − e^w)
+        assert w.size >= 1
+        with mp.workdps(40):
+            for wj in w:     # (some zeros sit at |z| ~ 1e-16, next to the branch point: solved in w)
+                # scaled by e^{−αw}: the same roots, and a function of order one at large Re w
+                root = mp.findroot(lambda v, a=alpha[i], d=A[i, i]: 1 + d * mp.expm1(v) * mp.exp(-a * v),
+                                   mp.mpc(wj.real, wj.imag))
+                assert abs(complex(root) - wj) < 1e-11 * max(1, abs(wj))
+
+
 def _assert_mpmath_roots(alpha, A, zeros):
     """Each zero is a root of det(diag(z(1 − 1/z)^α) − A) found by mpmath at 40 digits from it."""
     import mpmath as mp

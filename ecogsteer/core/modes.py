@@ -45,7 +45,9 @@ same neighbourhood, so the two counts of unstable zeros agree.  A singular limit
 off in the same way (those zeros are inside the unit disk).
 
 Finding them.  For a single order the zeros solve ``e^{ᾱw} = λ_j(A) (1 − e^w)`` exactly (all roots
-in the strip, by Newton's method from a grid), with the eigenvectors of ``A``.  For mixed orders
+in the strip, by Newton's method from a grid), with the eigenvectors of ``A``.  For a diagonal ``A``
+(the uncoupled model) ``det N = Π_i (e^{α_i w} − a_ii (1 − e^w))``: the same scalar equation per
+channel, with its own order, and the null vectors ``e_i``.  For mixed orders otherwise
 they are continued from that case along a path ``α(s)`` from ``ᾱ = mean(α)`` to ``α``: a tangent
 predictor from the null vectors ``x, y`` and a corrector that is Newton's method on
 ``1/(yᴴN⁻¹x)`` with inverse iteration on ``x, y`` (one LU of ``N`` per step; :func:`_vector_newton`),
@@ -104,8 +106,9 @@ class FractionalModes:
     complete : bool
         ``m == expected`` and every residual is below ``ZERO_RTOL``.
     method : str
-        ``"eigenvalues"`` (α = 0), ``"uniform"`` (one order: exact reduction)
-        or ``"continuation"``.
+        ``"eigenvalues"`` (α = 0), ``"uniform"`` (one order: exact reduction),
+        ``"diagonal"`` (diagonal ``A``, mixed orders: one scalar equation per
+        channel) or ``"continuation"``.
     message : str
     branch_radius : float
         ``ρ > 0`` when ``M(1)`` is singular (:func:`ecogsteer.core.model.branch_cutoff`): the zeros with
@@ -206,7 +209,8 @@ def fractional_modes(model, A=None) -> FractionalModes:
     -----
     α = 0: the eigen-decomposition of ``A`` (left vectors by ``scipy.linalg.eig``).
     A single order ``ᾱ``: every root of ``e^{ᾱw} = λ_j(A)(1 − e^w)`` in the strip (a scalar
-    equation), with the eigenvectors of ``A``.  Mixed orders: continued from ``ᾱ = mean(α)``
+    equation), with the eigenvectors of ``A``; a diagonal ``A``: the same equation for every
+    channel with its own order.  Mixed orders: continued from ``ᾱ = mean(α)``
     (module docstring).  Cost: one LU (``O(n³/3)``) per zero and corrector step, about 80 per zero
     on pt01, plus one ``slogdet`` per point of the count (about 3 000) and an SVD per zero; see
     docs/control.md for measured times.  When ``M(1)`` is singular the zeros within
@@ -247,12 +251,15 @@ def _modes(alpha, A, reference=False) -> FractionalModes:
         method, expected, box = "eigenvalues", n, None
     else:
         abar = float(alpha.mean())
-        lam = linalg.eigvals(A).astype(complex)
         box = _end_bounds(alpha, A)
-        w0 = _uniform_roots(abar, lam, box)
-        if np.ptp(alpha) <= 1e-12:
-            method, w = "uniform", w0
+        diagonal = np.ptp(alpha) > 1e-12 and not np.any(A[~np.eye(n, dtype=bool)])
+        lam = np.diag(A).astype(complex) if diagonal else linalg.eigvals(A).astype(complex)
+        if diagonal:   # det N = Π_i (e^{α_i w} − (1 − e^w) a_ii): each channel's own scalar equation
+            method, w = "diagonal", _in_box(_uniform_roots(alpha, lam, box), box)
+        elif np.ptp(alpha) <= 1e-12:
+            method, w = "uniform", _uniform_roots(abar, lam, box)
         else:
+            w0 = _uniform_roots(abar, lam, box)
             method = "continuation"
             w, lost = _track(alpha, A, abar, w0, reference=reference)
             w = _in_box(w, box)
@@ -283,7 +290,7 @@ def _modes(alpha, A, reference=False) -> FractionalModes:
             expected = _count(alpha, A, box=box, near=w)[0]
         w = _in_box(w, box)
         z = _z_of_w(w)
-        VR, VL, res = _null_vectors(alpha, A, w)
+        VR, VL, res = (_diagonal_null_vectors if diagonal else _null_vectors)(alpha, A, w)
     good = res < ZERO_RTOL
     if not np.all(good):
         notes.append(f"{int(np.sum(~good))} candidate(s) rejected (σ_min/σ_max of M above {ZERO_RTOL:g})")
@@ -446,24 +453,25 @@ def _uniform_roots(abar, lam, box):
 
     Newton's method on the entire ``h(w) = e^{ᾱw} + λ expm1(w)`` from a grid over the rectangle
     of :func:`_end_bounds` (clipped to ``|Re w| <= 40``) and from the large-``z`` guess
-    ``z ≈ λ + ᾱ``; distinct converged roots are kept.
+    ``z ≈ λ + ᾱ``; distinct converged roots are kept.  ``abar`` is one order, or one per λ
+    (the channels of a diagonal ``A``, :func:`_modes`).
     """
-    a = float(abar)
     lo, hi = (-40.0, 40.0) if box is None else (max(box[0], -40.0), min(box[1], 40.0))
     re = np.linspace(lo, hi, 61)
     im = np.linspace(-0.97, 0.97, 13) * np.pi
     grid = (re[:, None] + 1j * im[None, :]).ravel()
     lam = np.atleast_1d(np.asarray(lam, complex))
+    a = np.broadcast_to(np.asarray(abar, float), lam.shape)
     z0 = lam + a + 1e-9j
     w = np.concatenate([np.log(1.0 - 1.0 / z0)[:, None], np.broadcast_to(grid, (lam.size, grid.size))], axis=1)
     L = np.broadcast_to(lam[:, None], w.shape)
-    W, LL = w.ravel().copy(), L.ravel()
+    W, LL, AA = w.ravel().copy(), L.ravel(), np.broadcast_to(a[:, None], w.shape).ravel()
     act = np.arange(W.size)
     with np.errstate(all="ignore"):
         for it in range(80):
-            wa, la = W[act], LL[act]
-            E = np.exp(a * wa)
-            step = (E + la * np.expm1(wa)) / (a * E + la * np.exp(wa))
+            wa, la, aa = W[act], LL[act], AA[act]
+            E = np.exp(aa * wa)
+            step = (E + la * np.expm1(wa)) / (aa * E + la * np.exp(wa))
             fin = np.isfinite(step)
             W[act] = wa - np.where(fin, step, 0.0)
             if it % 8 == 7:        # drop the converged and the escaped seeds
@@ -471,7 +479,7 @@ def _uniform_roots(abar, lam, box):
                 if not act.size:
                     break
         w = W.reshape(w.shape)
-        E = np.exp(a * w)
+        E = np.exp(a[:, None] * w)
         res = np.abs(E + L * np.expm1(w)) / np.maximum(np.abs(E) + np.abs(L) * (np.abs(np.exp(w)) + 1), 1e-300)
     good = _principal(w) & (res < 1e-12)
     out = []
@@ -776,6 +784,27 @@ def _null_vectors(alpha, A, w):
         VL[:, big] /= np.linalg.norm(VL[:, big], axis=0)
     res = S[:, -1] / np.maximum(S[:, 0], 1e-300)
     return VR, VL, res
+
+
+def _diagonal_null_vectors(alpha, A, w):
+    """:func:`_null_vectors` for a diagonal ``A``: ``N(w)`` is diagonal, its singular values are
+    ``|N_kk(w)|`` (rows scaled where ``Re w > 0``, as there) and its null vectors are ``e_k``."""
+    n = alpha.size
+    if w.size == 0:
+        return np.zeros((n, 0), complex), np.zeros((n, 0), complex), np.zeros(0)
+    big = w.real > 0
+    idx = np.arange(n)
+    S = np.empty((w.size, n))
+    if np.any(~big):
+        S[~big] = np.abs(_N(alpha, A, w[~big])[:, idx, idx])
+    if np.any(big):
+        S[big] = np.abs(_N_scaled(alpha, A, w[big])[:, idx, idx])
+    k = np.argmin(S, axis=1)
+    cols = np.arange(w.size)
+    res = S[cols, k] / np.maximum(S.max(axis=1), 1e-300)
+    V = np.zeros((n, w.size), complex)
+    V[k, cols] = 1.0
+    return V, V.copy(), res
 
 
 def _end_bounds(a, A):

@@ -273,6 +273,26 @@ def test_modes_diagonal_A_complete_and_counted_as_the_stability_test(seed):
                 assert abs(complex(root) - wj) < 1e-11 * max(1, abs(wj))
 
 
+@pytest.mark.parametrize("seed", [103, 114])
+def test_modes_continuation_keeps_both_zeros_of_a_conjugate_pair(seed):
+    # coupled networks on which one path of a conjugate pair used to be lost (40 of 41, 42 of 43 zeros):
+    # the zeros of a real network come in pairs, so the conjugate of every zero found is one too
+    from ecogsteer.core.model import stability_long_memory
+
+    rng = np.random.default_rng(seed)
+    n = 32
+    alpha = rng.uniform(0.2, 1.6, n)
+    A = np.diag(rng.uniform(-0.9, 0.2, n)) + 0.3 / np.sqrt(n) * rng.standard_normal((n, n))
+    md = modes_mod.fractional_modes(alpha, A)
+    assert md.method == "continuation" and md.complete, md.message
+    assert md.n_unstable == int(stability_long_memory(alpha, A).measure)
+    z = md.zeros
+    assert np.max(np.min(np.abs(z[:, None] - np.conj(z)[None, :]), axis=1)) < 1e-10   # closed under conjugation
+    M = modes_mod.mode_matrix(alpha, A, z)
+    assert np.max(np.linalg.norm(np.einsum("mij,jm->mi", M, md.right), axis=1) / np.linalg.norm(M, 2, axis=(1, 2))) < 1e-10
+    _assert_mpmath_roots(alpha, A, z[np.argsort(-np.abs(z.imag))[:2]])   # the two of one complex pair, 40 digits
+
+
 def _assert_mpmath_roots(alpha, A, zeros):
     """Each zero is a root of det(diag(z(1 − 1/z)^α) − A) found by mpmath at 40 digits from it."""
     import mpmath as mp

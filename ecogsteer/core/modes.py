@@ -262,7 +262,7 @@ def _modes(alpha, A, reference=False) -> FractionalModes:
             w0 = _uniform_roots(abar, lam, box)
             method = "continuation"
             w, lost = _track(alpha, A, abar, w0, reference=reference)
-            w = _in_box(w, box)
+            w = _with_conjugates(_in_box(w, box))
             if lost:
                 notes.append(f"{lost} zero path(s) could not be followed")
         expected = _count(alpha, A, box=box, near=w)[0]
@@ -279,14 +279,14 @@ def _modes(alpha, A, reference=False) -> FractionalModes:
             lost2, start, size = 0, 0, 16
             while start < seeds.size and (expected is None or w.size < expected):
                 w2, lo2 = _track(alpha, A, abar, seeds[start : start + size], reference=reference)
-                w = _dedupe(np.concatenate([w, _in_box(w2, box)]))
+                w = _with_conjugates(np.concatenate([w, _in_box(w2, box)]))
                 lost2 += lo2
                 start, size = start + size, 2 * size
             if lost2:
                 notes.append(f"{lost2} path(s) from the neighbouring sheets could not be followed")
             expected = _count(alpha, A, box=box, near=w)[0]
         if expected is not None and w.size < expected:
-            w = _in_box(_seek_missing(alpha, A, w, expected, box), box)
+            w = _with_conjugates(_in_box(_seek_missing(alpha, A, w, expected, box), box))
             expected = _count(alpha, A, box=box, near=w)[0]
         w = _in_box(w, box)
         z = _z_of_w(w)
@@ -694,6 +694,15 @@ def _duplicates(w, alive):
     np.fill_diagonal(D, np.inf)
     same = D <= _SAME * np.maximum(1.0, np.abs(v))[:, None]
     return idx[same.any(axis=1)]
+
+
+def _with_conjugates(w):
+    """``w`` with the conjugate of each zero (``α`` and ``A`` are real: the zeros come in conjugate pairs).
+
+    A continuation path can be lost for one zero of a pair and not for the other; the
+    conjugate of a zero found is a zero (checked by its residual like every other).
+    """
+    return _dedupe(np.concatenate([w, np.conj(w)]))
 
 
 def _dedupe(w):

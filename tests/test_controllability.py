@@ -252,6 +252,8 @@ def test_modes_diagonal_A_mixed_orders_closed_forms():
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_modes_diagonal_A_complete_and_counted_as_the_stability_test(seed):
     # 32 channels, orders in (0.1, 1.5): the continuation used to lose zero paths here
+    import mpmath as mp
+
     from ecogsteer.core.model import stability_long_memory
 
     rng = np.random.default_rng(seed)
@@ -260,8 +262,6 @@ def test_modes_diagonal_A_complete_and_counted_as_the_stability_test(seed):
     md = modes_mod.fractional_modes(alpha, A)
     assert md.method == "diagonal" and md.complete, md.message
     assert md.n_unstable == int(stability_long_memory(alpha, A).measure)
-    import mpmath as mp
-
     for i in range(0, 32, 4):   # each channel's zeros are roots of its own equation, by mpmath at 40 digits
         w = np.log(1 - 1 / md.zeros[np.abs(md.right[i]) == 1])    # in w = log(1 − 1/z): e^{αw} = a (1 − e^w)
         assert w.size >= 1

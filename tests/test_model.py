@@ -122,6 +122,31 @@ def test_long_memory_test_is_scale_free_for_large_networks():
     assert stability_long_memory(np.full(n, 0.5), A, n_points=512).measure == 1
 
 
+def test_long_memory_test_of_a_diagonal_A_by_its_entries():
+    # the uncoupled model: det g is the product of the channels' g_i, evaluated entrywise; the same phase
+    # and modulus as slogdet of the assembled matrices, and the counts of the closed forms
+    from ecogsteer.core.model import _circle_phase
+
+    rng = np.random.default_rng(11)
+    n = 12
+    a = rng.uniform(0.1, 1.8, n)
+    A = np.diag(rng.uniform(-0.9, 0.4, n))
+    theta = np.linspace(-np.pi, np.pi, 257)[1:-1]
+    sign, logabs = _circle_phase(a, A, np.eye(n), 1.0, theta)
+    zi = np.exp(-1j * theta)
+    M = ((1 - zi)[:, None] ** a[None, :])[:, :, None] * np.eye(n)[None] - A[None] * zi[:, None, None]
+    s_ref, l_ref = np.linalg.slogdet(M)
+    np.testing.assert_allclose(logabs, l_ref, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(sign, s_ref, rtol=0, atol=1e-12)
+    # α ∈ {0, 1}: z(1 − 1/z)^α = a_ii has the one zero z = a_ii (α = 0) or 1 + a_ii (α = 1)
+    alpha = np.array([0.0, 1.0, 0.0, 1.0, 1.0, 0.0])
+    d = np.array([-1.3, 0.4, 0.5, -0.6, -2.5, 1.1])
+    z = np.where(alpha == 0, d, 1 + d)
+    rep = stability_long_memory(alpha, np.diag(d))
+    assert rep.measure == np.sum(np.abs(z) > 1) == 4
+    assert rep.details["largest_zero_modulus"] == pytest.approx(np.max(np.abs(z)), rel=1e-10)
+
+
 def test_reed_test_accepts_negative_wavelet_orders():
     # Reed/Gupta's Haar estimate can be negative; the one-step test is still eig(A + diag(α))
     rep = stability_reed([-0.1, 0.4], [[0.2, 0.1], [0.0, 0.3]])

@@ -609,11 +609,20 @@ def _circle_phase(a, A, eye, r, theta, cutoff=None):
     zinv = _path_zinv(theta, r, cutoff)
     sign = np.empty(theta.size, complex)
     logabs = np.empty(theta.size)
+    diagonal = a.size > 1 and not np.any(A[eye == 0])   # the uncoupled model: g = Π_i g_i
     for c in range(0, theta.size, 4096):
         zi = zinv[c : c + 4096]
         d = (1.0 - zi)[:, None] ** a[None, :]
-        sign[c : c + 4096], logabs[c : c + 4096] = np.linalg.slogdet(
-            d[:, :, None] * eye[None] - A[None] * zi[:, None, None])
+        if diagonal:   # the determinant of the diagonal matrix, its entries' product (as slogdet gives it)
+            e = d - np.diag(A)[None, :] * zi[:, None]
+            ab = np.abs(e)
+            zero = np.any(ab == 0, axis=1)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                sign[c : c + 4096] = np.where(zero, 0.0, np.prod(e / ab, axis=1))
+                logabs[c : c + 4096] = np.where(zero, -np.inf, np.sum(np.log(ab), axis=1))
+        else:
+            sign[c : c + 4096], logabs[c : c + 4096] = np.linalg.slogdet(
+                d[:, :, None] * eye[None] - A[None] * zi[:, None, None])
     return sign, logabs
 
 

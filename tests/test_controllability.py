@@ -273,6 +273,23 @@ def test_modes_diagonal_A_complete_and_counted_as_the_stability_test(seed):
                 assert abs(complex(root) - wj) < 1e-11 * max(1, abs(wj))
 
 
+def test_modes_count_of_a_diagonal_A_by_entries_is_the_channels_counts():
+    # the count's determinants of a diagonal A come from its entries (no n × n slogdet): bit for bit the
+    # diagonals of N and R⁻¹N, and the count is the sum of the 1 × 1 networks' counts (each by slogdet)
+    rng = np.random.default_rng(12)
+    n = 10
+    alpha = rng.uniform(0.1, 1.8, n)
+    A = np.diag(rng.uniform(-0.9, 0.4, n))
+    w = rng.normal(size=50) + 1j * rng.uniform(-3, 3, 50)
+    idx = np.arange(n)
+    assert np.array_equal(modes_mod._N_diagonal(alpha, A, w), modes_mod._N(alpha, A, w)[:, idx, idx])
+    assert np.array_equal(modes_mod._N_diagonal(alpha, A, w, scaled=True),
+                          modes_mod._N_scaled(alpha, A, w)[:, idx, idx])
+    total = modes_mod.count_zeros(alpha, A)[0]
+    assert total == sum(modes_mod.count_zeros(alpha[[i]], A[[i]][:, [i]])[0] for i in range(n))
+    assert total == modes_mod.fractional_modes(alpha, A).zeros.size
+
+
 @pytest.mark.parametrize("seed", [103, 114])
 def test_modes_continuation_keeps_both_zeros_of_a_conjugate_pair(seed):
     # coupled networks on which one path of a conjugate pair used to be lost (40 of 41, 42 of 43 zeros):

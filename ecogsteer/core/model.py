@@ -613,16 +613,25 @@ def _circle_phase(a, A, eye, r, theta, cutoff=None):
     for c in range(0, theta.size, 4096):
         zi = zinv[c : c + 4096]
         d = (1.0 - zi)[:, None] ** a[None, :]
-        if diagonal:   # the determinant of the diagonal matrix, its entries' product (as slogdet gives it)
-            e = d - np.diag(A)[None, :] * zi[:, None]
-            ab = np.abs(e)
-            zero = np.any(ab == 0, axis=1)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                sign[c : c + 4096] = np.where(zero, 0.0, np.prod(e / ab, axis=1))
-                logabs[c : c + 4096] = np.where(zero, -np.inf, np.sum(np.log(ab), axis=1))
+        if diagonal:   # the determinant of the diagonal matrix, its entries' product
+            sign[c : c + 4096], logabs[c : c + 4096] = slogdet_diagonal(d - np.diag(A)[None, :] * zi[:, None])
         else:
             sign[c : c + 4096], logabs[c : c + 4096] = np.linalg.slogdet(
                 d[:, :, None] * eye[None] - A[None] * zi[:, None, None])
+    return sign, logabs
+
+
+def slogdet_diagonal(e):
+    """``numpy.linalg.slogdet`` of diagonal matrices given by their diagonals ``e`` (…, n): ``Π_k e_k``.
+
+    Returns ``(sign, logabs)`` as ``slogdet`` does (sign 0 and ``−inf`` for a zero entry), in
+    ``O(n)`` per matrix; the uncoupled model's determinants (a diagonal ``A``).
+    """
+    ab = np.abs(e)
+    zero = np.any(ab == 0, axis=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sign = np.where(zero, 0.0, np.prod(e / np.where(ab == 0, 1.0, ab), axis=-1))
+        logabs = np.where(zero, -np.inf, np.sum(np.log(np.where(ab == 0, 1.0, ab)), axis=-1))
     return sign, logabs
 
 

@@ -66,7 +66,8 @@ import numpy as np
 from scipy import linalg
 
 from .fractional import as_orders
-from .model import _CUTOFF_RTOL, BRANCH_RTOL, DTLFON, MemoryLoop, as_matrix, branch_cutoff, refine_phase
+from .model import (_CUTOFF_RTOL, BRANCH_RTOL, DTLFON, MemoryLoop, as_matrix, branch_cutoff, refine_phase,
+                    slogdet_diagonal)
 from ._threads import blas_limit
 
 __all__ = ["FractionalModes", "fractional_modes", "mode_matrix", "count_zeros"]
@@ -252,7 +253,7 @@ def _modes(alpha, A, reference=False) -> FractionalModes:
     else:
         abar = float(alpha.mean())
         box = _end_bounds(alpha, A)
-        diagonal = np.ptp(alpha) > 1e-12 and not np.any(A[~np.eye(n, dtype=bool)])
+        diagonal = np.ptp(alpha) > 1e-12 and _is_diagonal(A)
         lam = np.diag(A).astype(complex) if diagonal else linalg.eigvals(A).astype(complex)
         if diagonal:   # det N = Π_i (e^{α_i w} − (1 − e^w) a_ii): each channel's own scalar equation
             method, w = "diagonal", _in_box(_uniform_roots(alpha, lam, box), box)
@@ -384,6 +385,21 @@ def _N_scaled(a, A, w):
         out = f[:, :, None] * A[None]
         out[:, idx, idx] += np.exp(w[:, None] * (a - expo))
     return out
+
+
+def _is_diagonal(A):
+    return A.shape[0] > 1 and not np.any(A[~np.eye(A.shape[0], dtype=bool)])
+
+
+def _N_diagonal(a, A, w, scaled=False):
+    """The diagonals (m, n) of :func:`_N` (or :func:`_N_scaled`) for a diagonal ``A``, without the matrices."""
+    d = np.diag(A)[None, :]
+    if not scaled:
+        return np.exp(w[:, None] * a[None, :]) + np.expm1(w)[:, None] * d
+    expo = np.where(a > 1, a, 1.0)
+    with np.errstate(under="ignore"):
+        f = np.exp(w[:, None] * (1.0 - expo)) - np.exp(-w[:, None] * expo)
+        return np.exp(w[:, None] * (a - expo)) + f * d
 
 
 def _newton_w(a, A, w, iters=8):
@@ -720,18 +736,24 @@ def _real_axis_zeros(a, A, box, n_grid=4001):
     next to ``z = 0`` that orders above one create.
     """
     x = np.linspace(box[0], box[1], n_grid)
+    diagonal = _is_diagonal(A)
+
+    def sign(xs, scaled):        # of the real det N (or det R⁻¹N) at real xs
+        if diagonal:
+            return np.sign(slogdet_diagonal(_N_diagonal(a, A, xs, scaled).real)[0])
+        return np.sign(np.linalg.slogdet((_N_scaled if scaled else _N)(a, A, xs).real)[0])
+
     # det N(x) = det R(x) det(R⁻¹N(x)) with det R > 0 on the real axis: the sign of either
     xc, big = x.astype(complex), x > 0
     sg = np.empty(x.size)
-    sg[big] = np.sign(np.linalg.slogdet(_N_scaled(a, A, xc[big]).real)[0])
-    sg[~big] = np.sign(np.linalg.slogdet(_N(a, A, xc[~big]).real)[0])
+    sg[big] = sign(xc[big], True)
+    sg[~big] = sign(xc[~big], False)
     out = []
     for i in np.flatnonzero(sg[1:] * sg[:-1] < 0):
         lo, hi, slo = x[i], x[i + 1], sg[i]
         for _ in range(60):
             mid = 0.5 * (lo + hi)
-            Nm = (_N_scaled if mid > 0 else _N)(a, A, np.array([mid + 0j]))
-            sm = np.sign(np.linalg.slogdet(Nm.real)[0][0])
+            sm = sign(np.array([mid + 0j]), mid > 0)[0]
             if sm == slo:
                 lo = mid
             else:
@@ -802,12 +824,11 @@ def _diagonal_null_vectors(alpha, A, w):
     if w.size == 0:
         return np.zeros((n, 0), complex), np.zeros((n, 0), complex), np.zeros(0)
     big = w.real > 0
-    idx = np.arange(n)
     S = np.empty((w.size, n))
     if np.any(~big):
-        S[~big] = np.abs(_N(alpha, A, w[~big])[:, idx, idx])
+        S[~big] = np.abs(_N_diagonal(alpha, A, w[~big]))
     if np.any(big):
-        S[big] = np.abs(_N_scaled(alpha, A, w[big])[:, idx, idx])
+        S[big] = np.abs(_N_diagonal(alpha, A, w[big], scaled=True))
     k = np.argmin(S, axis=1)
     cols = np.arange(w.size)
     res = S[cols, k] / np.maximum(S.max(axis=1), 1e-300)
@@ -902,17 +923,23 @@ def _count(a, A, n_points=_COUNT_POINTS, max_points=200_000, box=None, near=None
     x_lo, x_hi = box
 
     expo_sum = float(np.sum(np.where(a > 1, a, 1.0)))
+    diagonal = _is_diagonal(A)
+
+    def slogdet(w, scaled):      # of N (or R⁻¹N) at w; for a diagonal A, the product of its entries
+        if diagonal:
+            return slogdet_diagonal(_N_diagonal(a, A, w, scaled))
+        return np.linalg.slogdet(_N_scaled(a, A, w) if scaled else _N(a, A, w))
 
     def sign_of(w, scaled=False):
         if scaled:                       # the right side: det(R⁻¹N) only (its det R is added in closed form)
-            return np.linalg.slogdet(_N_scaled(a, A, w))
+            return slogdet(w, True)
         # elsewhere det N itself; where Re w > 0, as det R · det(R⁻¹N) (e^{αw} overflows for large Re w)
         sg, la = np.empty(w.size, complex), np.empty(w.size)
         big = w.real > 0
         if np.any(~big):
-            sg[~big], la[~big] = np.linalg.slogdet(_N(a, A, w[~big]))
+            sg[~big], la[~big] = slogdet(w[~big], False)
         if np.any(big):
-            sgb, lab = np.linalg.slogdet(_N_scaled(a, A, w[big]))
+            sgb, lab = slogdet(w[big], True)
             sg[big] = sgb * np.exp(1j * expo_sum * w[big].imag)
             la[big] = lab + expo_sum * w[big].real
         return sg, la

@@ -102,8 +102,10 @@ def test_a_worker_killed_on_an_existing_dask_cluster(tmp_path, capsys):
     assert cf.check_outcome(c, out, expected={"sigkill": ("estimate", cf.DASK_KILLED)}) == []
     row = rows(out)[c.faults["sigkill"]]
     k0 = c.kill_window // c.chunk * c.chunk
-    assert row["error"] == "WorkerError" and row["reason"].startswith(
-        f"{c.faults['sigkill']}.edf: the Dask workers that fitted windows {k0}-{k0 + c.chunk - 1} died (killed")
+    head = f"{c.faults['sigkill']}.edf: the Dask workers that fitted windows "
+    assert row["error"] == "WorkerError" and row["reason"].startswith(head), row["reason"]
+    # every chunk the dead worker held is named (it may have held the next one too), the killed one among them
+    assert f"{k0}-{k0 + c.chunk - 1}" in row["reason"][len(head):].split(" died (killed")[0].split(", ")
 
 
 class _Terminated(BaseException):

@@ -622,6 +622,8 @@ def _unfinished(chunks, left) -> str:
 #: Seconds an existing Dask scheduler may have no worker before the recording's estimate is abandoned
 #: (a killed worker without a nanny is not restarted: its tasks would wait for ever).
 DASK_NO_WORKER_SECONDS = 60.0
+#: Seconds to wait, once a task has failed, for the other tasks a dead worker held to fail too.
+DASK_SETTLE_SECONDS = 2.0
 
 
 def _run_dask(recording, job, chunks, todo, done, scheduler, workers):
@@ -666,18 +668,31 @@ def _run_dask(recording, job, chunks, todo, done, scheduler, workers):
                         finished = wait(list(futs), timeout=5.0, return_when="FIRST_COMPLETED").done
                 except TimeoutError:
                     finished = ()
-                for fut in finished:
+                if any(f.status == "error" for f in finished):
+                    # a dead worker fails every task it held at once: wait for those to arrive too, so that
+                    # all of them are named (not whichever came first)
+                    try:
+                        with client.as_current():
+                            wait(list(futs), timeout=DASK_SETTLE_SECONDS, return_when="ALL_COMPLETED")
+                    except TimeoutError:
+                        pass   # the others are still running: they are not the dead worker's
+                    finished = [f for f in futs if f.done()]
+                killed = []
+                for fut in sorted(finished, key=futs.get):  # in chunk order
                     c = futs.pop(fut)
                     try:
                         res = fut.result()
                     except KilledWorker:
-                        i0, i1 = chunks[c]
-                        raise WorkerError(
-                            f"{recording.name}: the Dask workers that fitted windows {i0}-{i1 - 1} died (killed, "
-                            "e.g. by SIGKILL or for memory; the scheduler stopped retrying the task after its "
-                            f"allowed failures); {_unfinished(chunks, [c, *futs.values()])}") from None
+                        killed.append(c)
+                        continue
                     done(c, res)  # popped: a finished future holds its result
                     fut.release()
+                if killed:
+                    spans = ", ".join(f"{chunks[c][0]}-{chunks[c][1] - 1}" for c in killed)
+                    raise WorkerError(
+                        f"{recording.name}: the Dask workers that fitted windows {spans} died (killed, "
+                        "e.g. by SIGKILL or for memory; the scheduler stopped retrying the task after its "
+                        f"allowed failures); {_unfinished(chunks, [*killed, *futs.values()])}")
                 if not finished:
                     n_workers = len(client.scheduler_info().get("workers", {}))
                     alone = None if n_workers else (alone or time.monotonic())

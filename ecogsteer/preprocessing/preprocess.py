@@ -286,18 +286,14 @@ class ChannelStats:
         """Statistics of one chunk ``x`` of shape (samples, channels)."""
         a = as_samples_channels(x, finite=False)
         mean = a.mean(axis=0)
-        if np.all(np.isfinite(mean)):  # the usual case (a finite sum has no NaN or inf term): no masks
+        # a finite sum has no NaN or inf term; a non-finite one may only have overflowed
+        ok = None if np.all(np.isfinite(mean)) else np.isfinite(a)
+        if ok is None or ok.all():  # the usual case: plain column reductions, no masks
             n, c = a.shape
             d = a - mean
             return cls(np.full(c, n), mean, np.einsum("ij,ij->j", d, d), a.min(axis=0), a.max(axis=0),
                        np.zeros(c, int), *cls._steps_finite(a))
-        ok = np.isfinite(a)
         steps = cls._steps(a, ok)
-        if ok.all():  # (a sum that overflowed)
-            n, c = a.shape
-            d = a - mean
-            return cls(np.full(c, n), mean, np.einsum("ij,ij->j", d, d), a.min(axis=0), a.max(axis=0),
-                       np.zeros(c, int), *steps)
         count = ok.sum(axis=0)
         z = np.where(ok, a, 0.0)
         with np.errstate(invalid="ignore", divide="ignore"):

@@ -115,16 +115,18 @@ class _Reduced:
         def rows(a, idx):  # a[idx] without a copy when idx is every channel
             return a if idx.size == n else a[idx]
 
+        def add_rows(idx, add):  # M2[idx] += add, without the gather and scatter when idx is every channel
+            if idx.size == n:
+                M2[...] += add
+            else:
+                M2[idx] += add
+
         inf = np.flatnonzero(~np.isfinite(lam))
         if inf.size:  # Y Yᵀ = P Pᵀ and g = Y (s ⊙ V_i) = P T e_i: no SVD needed
             P = rows(self.P, inf)
             T = self.design.Ur @ self.design.X[:, inf]  # (r, m): T e_i (not design.T: rounds alike only for C-ordered X)
             g = np.einsum("iqr,ri->iq", P, T)
-            add = P @ P.transpose(0, 2, 1) - g[:, :, None] * g[:, None, :] / self.design.xx[inf, None, None]
-            if inf.size == n:
-                M2 += add
-            else:
-                M2[inf] += add
+            add_rows(inf, P @ P.transpose(0, 2, 1) - g[:, :, None] * g[:, None, :] / self.design.xx[inf, None, None])
         idx = np.flatnonzero(np.isfinite(lam) & (lam > 0))
         if idx.size:
             Wt, s, Vt = self.design.regressor_svd
@@ -136,11 +138,8 @@ class _Reduced:
             L = lam[idx][:, None]
             h = np.einsum("iqm,im->iq", Y, Vi * (s / (s2 + L)))
             wgt = lam[idx] / np.einsum("im,im->i", Vi * Vi, s2 / (s2 + L))
-            add = (Y * (L / (s2 + L))[:, None, :]) @ Y.transpose(0, 2, 1) - wgt[:, None, None] * h[:, :, None] * h[:, None, :]
-            if idx.size == n:
-                M2 += add
-            else:
-                M2[idx] += add
+            add_rows(idx, (Y * (L / (s2 + L))[:, None, :]) @ Y.transpose(0, 2, 1)
+                     - wgt[:, None, None] * h[:, :, None] * h[:, None, :])
         return _Reduced(self.design, None, self._nodes, self._cn, M=M2, P=self.P, lam=lam)
 
     def exact_rss(self, D: np.ndarray) -> np.ndarray:

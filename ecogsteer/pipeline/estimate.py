@@ -21,6 +21,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+from contextlib import ExitStack
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
@@ -489,28 +490,24 @@ def _resolve_on_disk(est: dict, choice: np.ndarray, alpha: np.ndarray, verdicts,
     files = {name: (folder / f"{name}.npy", new_npy(folder / f"{name}.npy", (W, n, n), np.dtype(float)))
              for name in names}
     block = max(1, _DISK_BLOCK // max(1, n * n * 8))
-    with open(files["A_plus_diag_alpha"][0], "r+b") as f_p:
-        f_a = None if keep else open(files["A_resolved"][0], "r+b")
-        try:
+    with ExitStack() as stack:
+        fh = {name: stack.enter_context(open(path, "r+b")) for name, (path, _) in files.items()}
+        for name, (_, offset) in files.items():
+            fh[name].seek(offset)
+        f_a, f_p = fh.get("A_resolved"), fh["A_plus_diag_alpha"]
+        for w0 in range(0, W, block):
+            w1 = min(W, w0 + block)
+            A_b = _npy_rows(A_in, w0, w1)
+            lo, hi = np.searchsorted(w_all, [w0, w1])
+            if hi > lo:
+                A_b[w_all[lo:hi] - w0, i_all[lo:hi]] = est["mode_A"][r_all[lo:hi]]
+            lo, hi = np.searchsorted(need, [w0, w1])
+            if hi > lo:
+                verdicts(need[lo:hi], A_b[need[lo:hi] - w0])
             if f_a is not None:
-                f_a.seek(files["A_resolved"][1])
-            f_p.seek(files["A_plus_diag_alpha"][1])
-            for w0 in range(0, W, block):
-                w1 = min(W, w0 + block)
-                A_b = _npy_rows(A_in, w0, w1)
-                lo, hi = np.searchsorted(w_all, [w0, w1])
-                if hi > lo:
-                    A_b[w_all[lo:hi] - w0, i_all[lo:hi]] = est["mode_A"][r_all[lo:hi]]
-                lo, hi = np.searchsorted(need, [w0, w1])
-                if hi > lo:
-                    verdicts(need[lo:hi], A_b[need[lo:hi] - w0])
-                if f_a is not None:
-                    f_a.write(memoryview(A_b).cast("B"))  # (C-contiguous: its bytes, without a copy)
-                A_b[:, np.arange(n), np.arange(n)] += alpha[w0:w1]
-                f_p.write(memoryview(A_b).cast("B"))
-        finally:
-            if f_a is not None:
-                f_a.close()
+                f_a.write(memoryview(A_b).cast("B"))  # (C-contiguous: its bytes, without a copy)
+            A_b[:, np.arange(n), np.arange(n)] += alpha[w0:w1]
+            f_p.write(memoryview(A_b).cast("B"))
     if keep:
         return np.load(A_in.filename, mmap_mode="r"), np.load(files["A_plus_diag_alpha"][0], mmap_mode="r")
     Path(A_in.filename).unlink(missing_ok=True)  # the resolved copy replaces it (the map stays valid)
@@ -947,22 +944,20 @@ def write_estimates(out_dir, result: EstimationResult, concurrent: bool = True) 
         if getattr(result, key) is not None:
             summary[f"{key}_median"] = float(np.nanmedian(getattr(result, key)))
     summary["skill"] = skill_summary(result)
+    def texts():
+        return {"windows": atomic_write_text(out / "windows.csv", _csv_parts(result)),
+                "channels": atomic_write_text(out / "channels.csv", _channels_csv(result)),
+                "json": atomic_write_json(out / "estimation.json", summary)}
+
     if not concurrent:  # one file after the other (the reference)
-        return {
-            "estimates": atomic_savez(out / "estimates.npz", **arrays),
-            "windows": atomic_write_text(out / "windows.csv", _csv_parts(result)),
-            "channels": atomic_write_text(out / "channels.csv", _channels_csv(result)),
-            "json": atomic_write_json(out / "estimation.json", summary),
-        }
+        return {"estimates": atomic_savez(out / "estimates.npz", **arrays), **texts()}
     from concurrent.futures import ThreadPoolExecutor
 
     # the archive (file copies and CRCs, which release the GIL) in a thread while the text is made here
     with ThreadPoolExecutor(1, thread_name_prefix="ecogsteer-savez") as ex:
         npz = ex.submit(atomic_savez, out / "estimates.npz", **arrays)
         try:
-            files = {"windows": atomic_write_text(out / "windows.csv", _csv_parts(result)),
-                     "channels": atomic_write_text(out / "channels.csv", _channels_csv(result)),
-                     "json": atomic_write_json(out / "estimation.json", summary)}
+            files = texts()
         finally:
             estimates = npz.result()  # (its error first: it started first)
     return {"estimates": estimates, **files}

@@ -609,7 +609,7 @@ def _circle_phase(a, A, eye, r, theta, cutoff=None):
     zinv = _path_zinv(theta, r, cutoff)
     sign = np.empty(theta.size, complex)
     logabs = np.empty(theta.size)
-    diagonal = a.size > 1 and not np.any(A[eye == 0])   # the uncoupled model: g = Π_i g_i
+    diagonal = _is_diagonal(A)   # the uncoupled model: g = Π_i g_i
     for c in range(0, theta.size, 4096):
         zi = zinv[c : c + 4096]
         d = (1.0 - zi)[:, None] ** a[None, :]
@@ -619,6 +619,11 @@ def _circle_phase(a, A, eye, r, theta, cutoff=None):
             sign[c : c + 4096], logabs[c : c + 4096] = np.linalg.slogdet(
                 d[:, :, None] * eye[None] - A[None] * zi[:, None, None])
     return sign, logabs
+
+
+def _is_diagonal(A) -> bool:
+    """``A`` (n > 1) has no nonzero entry off its diagonal: the uncoupled model."""
+    return A.shape[0] > 1 and not np.any(A[~np.eye(A.shape[0], dtype=bool)])
 
 
 def slogdet_diagonal(e):

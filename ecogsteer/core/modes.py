@@ -66,8 +66,8 @@ import numpy as np
 from scipy import linalg
 
 from .fractional import as_orders
-from .model import (_CUTOFF_RTOL, BRANCH_RTOL, DTLFON, MemoryLoop, as_matrix, branch_cutoff, refine_phase,
-                    slogdet_diagonal)
+from .model import (_CUTOFF_RTOL, BRANCH_RTOL, DTLFON, MemoryLoop, _is_diagonal, as_matrix, branch_cutoff,
+                    refine_phase, slogdet_diagonal)
 from ._threads import blas_limit
 
 __all__ = ["FractionalModes", "fractional_modes", "mode_matrix", "count_zeros"]
@@ -385,10 +385,6 @@ def _N_scaled(a, A, w):
         out = f[:, :, None] * A[None]
         out[:, idx, idx] += np.exp(w[:, None] * (a - expo))
     return out
-
-
-def _is_diagonal(A):
-    return A.shape[0] > 1 and not np.any(A[~np.eye(A.shape[0], dtype=bool)])
 
 
 def _N_diagonal(a, A, w, scaled=False):
